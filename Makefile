@@ -1,0 +1,33 @@
+# make demo · make test · make bench: each creates .venv (python3 -m venv) when missing
+# and installs the project into it (editable), then runs.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed-stamp
+OUT    ?= out
+
+.PHONY: demo test bench lint clean venv
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	@touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/smc sim bimodal --vehicles 2 --seed 1 --out $(OUT)/demo
+	@echo "Figures: $(OUT)/demo/trajectory.png and $(OUT)/demo/metric.png"
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+bench: $(STAMP)
+	$(PY) -m smc.bench
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check shared tests
+
+clean:
+	rm -rf $(VENV) $(OUT) build *.egg-info

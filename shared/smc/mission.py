@@ -1,0 +1,124 @@
+"""A mission built from a validated scenario: region, grid, prior coefficients, team.
+
+This is where a scenario's fields meet each other (a start pose inside the region, a prior
+not zero everywhere), so those checks live here and raise ScenarioError as the loader does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from smc import prior as priors
+from smc.altitude import assign_layers, layer_count
+from smc.basis import Basis
+from smc.domain import Grid, Region
+from smc.scenario import Scenario, ScenarioError
+from smc.vehicles import Limits, Model, VehicleState
+
+
+@dataclass
+class Mission:
+    scenario: Scenario
+    region: Region
+    grid: Grid
+    basis: Basis
+    density: np.ndarray  # prior mu on the grid, normalised to integrate to 1 over U
+    mu: np.ndarray  # mu_k (eq. 5)
+    zones: list[np.ndarray]  # zero-prior polygons, mission frame
+    model: Model
+    limits: Limits
+    start: VehicleState
+    altitudes: np.ndarray  # Z_d per vehicle (eq. 33)
+    duration: float
+    dt: float
+    replan_period: float
+    horizon: float
+    record_rate: float
+    seed: int
+
+    @property
+    def n_vehicles(self) -> int:
+        return self.start.n
+
+    @property
+    def shared_layers(self) -> bool:
+        vs = self.scenario.vehicles
+        return self.n_vehicles > layer_count(vs.altitude, vs.min_vertical_separation)
+
+    @classmethod
+    def from_scenario(cls, sc: Scenario, *, vehicles: int | None = None,
+                      duration: float | None = None, seed: int | None = None,
+                      model: str | None = None) -> Mission:
+        src = sc.source or "<scenario>"
+
+        def fail(field: str, what: str) -> ScenarioError:
+            return ScenarioError(f"{src}: at `{field}`: {what}")
+
+        rs, vs, ms = sc.region, sc.vehicles, sc.mission
+        region = Region(rs.x[0], rs.x[1], rs.y[0], rs.y[1])
+        grid = Grid(region, *rs.grid)
+        basis = Basis(sc.coverage.modes)
+
+        density = _density(sc, grid, fail)
+        zones = [np.asarray(z.polygon, dtype=float) for z in sc.prior.zero_zones]
+        if zones:
+            density = np.where(priors.zone_mask(grid, zones), 0.0, density)
+        if not (density > 0).any():
+            raise fail("prior", "the prior is zero everywhere in the region (zones cover it all?)")
+        density = density / (density.mean())
+        mu = basis.decompose(density)
+
+        n = vs.count if vehicles is None else vehicles
+        if not 1 <= n <= 256:
+            raise fail("vehicles.count", f"expected 1..256 vehicles, got {n}")
+        seed = ms.seed if seed is None else seed
+        limits = Limits(vs.speed[0], vs.speed[1], vs.turn_rate[0], vs.turn_rate[1],
+                        vs.accel[0], vs.accel[1], vs.angular_accel[0], vs.angular_accel[1],
+                        vs.c_v, vs.c_omega)
+        for i, s in enumerate(vs.start[:n]):
+            if not region.contains(s.x, s.y):
+                raise fail(f"vehicles.start[{i}]",
+                           f"start pose ({s.x}, {s.y}) is outside the region "
+                           f"x {list(rs.x)}, y {list(rs.y)}")
+        start = _start_state(vs.start[:n], n, region, limits, seed)
+        return cls(
+            scenario=sc, region=region, grid=grid, basis=basis, density=density, mu=mu,
+            zones=zones, model=Model.parse(model or vs.model), limits=limits, start=start,
+            altitudes=assign_layers(n, vs.altitude, vs.min_vertical_separation),
+            duration=ms.duration if duration is None else float(duration), dt=ms.dt,
+            replan_period=ms.replan_period, horizon=ms.horizon, record_rate=ms.record_rate,
+            seed=seed,
+        )
+
+
+def _density(sc: Scenario, grid: Grid, fail) -> np.ndarray:
+    p = sc.prior
+    if p.kind == "uniform":
+        return priors.uniform(grid)
+    if p.kind == "gaussian_mixture":
+        return priors.gaussian_mixture(
+            grid, [g.mean for g in p.gaussians], [g.covariance for g in p.gaussians],
+            [g.weight for g in p.gaussians])
+    path = Path(p.file)
+    if not path.is_absolute() and sc.source:
+        path = Path(sc.source).parent / path
+    try:
+        return priors.load_grid(path, grid)
+    except (OSError, ValueError) as e:
+        raise fail("prior.file", f"{path}: {e}") from None
+
+
+def _start_state(given, n: int, region: Region, limits: Limits, seed: int) -> VehicleState:
+    """Start poses from the scenario; the rest drawn (seeded) in the inner 80% of the region."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(region.x_min + 0.1 * region.width, region.x_max - 0.1 * region.width, n)
+    y = rng.uniform(region.y_min + 0.1 * region.height, region.y_max - 0.1 * region.height, n)
+    heading = rng.uniform(-np.pi, np.pi, n)
+    for i, s in enumerate(given):
+        x[i], y[i], heading[i] = s.x, s.y, s.heading
+    speed = np.full(n, 0.5 * (limits.v_min + limits.v_max))
+    turn = np.full(n, 0.5 * (limits.w_min + limits.w_max))
+    return VehicleState(x, y, heading, speed, turn)

@@ -1,0 +1,98 @@
+"""Receding-horizon SMC planner (sec. III.B): from the vehicles' current states and the
+shared coverage state, integrate the chosen model under SMC over a horizon T and return
+each vehicle's time-parameterised trajectory command (eq. 33) at its altitude Z_d."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from smc.basis import Basis
+from smc.coverage import CoverageState
+from smc.domain import Region
+from smc.rollout import PX, PY, SPEED, THETA, TURN, rollout
+from smc.vehicles import Limits, Model, VehicleState
+
+
+@dataclass
+class Plan:
+    """Trajectories of N vehicles over [t0, t0 + T] (eq. 33), mission frame.
+
+    Arrays of shape (n_samples, N) except t (n_samples,) and z (N,). The commanded pitch,
+    roll and their rates of eq. 33 are zero and not stored.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    heading: np.ndarray
+    speed: np.ndarray
+    turn_rate: np.ndarray
+    z: np.ndarray
+    inside_time: float  # predicted vehicle-time inside U over the horizon
+
+    @property
+    def n_vehicles(self) -> int:
+        return self.x.shape[1]
+
+    def state_at(self, i: int) -> VehicleState:
+        """The planned state at sample i, as the planner's next initial condition."""
+        return VehicleState(self.x[i], self.y[i], self.heading[i], self.speed[i],
+                            self.turn_rate[i])
+
+
+class Planner:
+    """SMC trajectory generation for one team: the model, its limits, T and dt."""
+
+    def __init__(self, basis: Basis, region: Region, model: Model, limits: Limits,
+                 horizon: float, dt: float):
+        if horizon <= 0 or dt <= 0:
+            raise ValueError("horizon and dt must be positive")
+        self.basis = basis
+        self.region = region
+        self.model = Model(model)
+        self.limits = limits
+        self.dt = float(dt)
+        self.n_steps = max(1, int(round(horizon / dt)))
+        self._lim = limits.scaled(region.scale)
+        self._ih = 1.0 / np.sqrt(np.where(basis.k == 0, 1.0, 0.5))  # 1/h_k = ih[k1] ih[k2]
+
+    def plan(self, state: VehicleState, coverage: CoverageState, altitudes,
+             n_steps: int | None = None) -> Plan:
+        """Roll the model forward under SMC from `state`, on a copy of the coverage state."""
+        n = self.n_steps if n_steps is None else int(n_steps)
+        S = coverage.S.copy()
+        kernel_state = self.initial_state(state)
+        record = np.empty((n + 1, state.n, 5))
+        ax, ay = self.region.extent
+        inside = rollout(int(self.model), n, self.dt, S, coverage.mu, self.basis.Lambda,
+                         self._ih, ax, ay, self._lim, kernel_state, record)
+        x, y = self.region.from_scaled(record[:, :, PX], record[:, :, PY])
+        L = self.region.scale
+        return Plan(
+            t=coverage.t + self.dt * np.arange(n + 1), x=x, y=y,
+            heading=record[:, :, THETA], speed=record[:, :, SPEED] * L,
+            turn_rate=record[:, :, TURN], z=np.asarray(altitudes, dtype=float).copy(),
+            inside_time=inside,
+        )
+
+    def initial_state(self, state: VehicleState) -> np.ndarray:
+        """Kernel state (px, py, theta, v, omega, alpha, beta), scaled frame.
+
+        alpha, beta from the reported speed and yaw rate (the initial conditions of eq. 22),
+        clipped into the model's limits.
+        """
+        lim = self.limits
+        L = self.region.scale
+        v = np.clip(state.speed, lim.v_min, lim.v_max)
+        w = np.clip(state.turn_rate, lim.w_min, lim.w_max)
+        v_a, v_d = (lim.v_min + lim.v_max) / 2, (lim.v_max - lim.v_min) / 2
+        w_a, w_d = (lim.w_min + lim.w_max) / 2, (lim.w_max - lim.w_min) / 2
+        px, py = self.region.to_scaled(state.x, state.y)
+        out = np.empty((state.n, 7))
+        out[:, 0], out[:, 1], out[:, 2] = px, py, state.heading
+        out[:, 3], out[:, 4] = v / L, w
+        out[:, 5] = np.arcsin(np.clip((v - v_a) / v_d, -1.0, 1.0))
+        out[:, 6] = np.arcsin(np.clip((w - w_a) / w_d, -1.0, 1.0))
+        return out

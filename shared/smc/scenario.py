@@ -1,0 +1,242 @@
+"""Scenario files (TOML): the schema, its validation, and loading by path or by name.
+
+Every field has the paper's nominal value as its default (sec. IV, TEST INPUT DATA), so a
+scenario file only says what differs. A wrong file fails with a `ScenarioError` naming the
+file, the field and what was expected; unknown fields are errors, not silently ignored.
+"""
+
+from __future__ import annotations
+
+import math
+from importlib import resources
+from pathlib import Path
+from typing import Literal
+
+import msgspec
+
+Pair = tuple[float, float]
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used; the message names file, field and expectation."""
+
+
+def _range(name: str, pair: Pair, *, allow_equal: bool = False) -> None:
+    lo, hi = pair
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise ValueError(f"{name}: expected finite [min, max], got {list(pair)}")
+    if lo > hi or (lo == hi and not allow_equal):
+        raise ValueError(f"{name}: expected [min, max] with min < max, got {list(pair)}")
+
+
+class _Spec(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    pass
+
+
+class RegionSpec(_Spec):
+    """The rectangular search region and its grid (eq. 34). Need not be square or at 0."""
+
+    x: Pair = (0.0, 200.0)
+    y: Pair = (0.0, 200.0)
+    grid: tuple[int, int] = (50, 50)
+    units: str = "ft"
+
+    def __post_init__(self) -> None:
+        _range("x", self.x)
+        _range("y", self.y)
+        if min(self.grid) < 2 or max(self.grid) > 4096:
+            raise ValueError(f"grid: expected [nx, ny] between 2 and 4096, got {list(self.grid)}")
+
+
+class GaussianSpec(_Spec):
+    """One component of a Gaussian-mixture prior: mean and either sigma or cov."""
+
+    mean: Pair
+    sigma: Pair | None = None
+    cov: tuple[Pair, Pair] | None = None
+    weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        if (self.sigma is None) == (self.cov is None):
+            raise ValueError("expected exactly one of `sigma` = [sx, sy] or `cov` = [[..], [..]]")
+        if self.sigma is not None and not all(s > 0 and math.isfinite(s) for s in self.sigma):
+            raise ValueError(f"sigma: expected positive values, got {list(self.sigma)}")
+        if self.cov is not None:
+            (a, b), (c, d) = self.cov
+            if b != c or a <= 0 or a * d - b * c <= 0:
+                raise ValueError("cov: expected a symmetric positive-definite 2x2 matrix")
+        if not (self.weight > 0 and math.isfinite(self.weight)):
+            raise ValueError(f"weight: expected a positive number, got {self.weight}")
+
+    @property
+    def covariance(self) -> tuple[Pair, Pair]:
+        if self.cov is not None:
+            return self.cov
+        sx, sy = self.sigma
+        return ((sx * sx, 0.0), (0.0, sy * sy))
+
+
+class ZoneSpec(_Spec):
+    """A polygon (mission frame) where the prior is zero: a building, foliage (Fig. 4b)."""
+
+    polygon: list[Pair]
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        if len(self.polygon) < 3:
+            raise ValueError(f"polygon: expected at least 3 vertices, got {len(self.polygon)}")
+
+
+class PriorSpec(_Spec):
+    """The search prior mu (sec. II.A): uniform, a Gaussian mixture, or a .npy grid."""
+
+    kind: Literal["uniform", "gaussian_mixture", "grid"] = "uniform"
+    gaussians: list[GaussianSpec] = []
+    file: str | None = None
+    zero_zones: list[ZoneSpec] = []
+
+    def __post_init__(self) -> None:
+        if self.kind == "gaussian_mixture" and not self.gaussians:
+            raise ValueError("gaussians: kind 'gaussian_mixture' needs at least one [[prior.gaussians]]")
+        if self.kind != "gaussian_mixture" and self.gaussians:
+            raise ValueError(f"gaussians: only used with kind 'gaussian_mixture', not {self.kind!r}")
+        if self.kind == "grid" and not self.file:
+            raise ValueError("file: kind 'grid' needs file = 'path/to/prior.npy'")
+
+
+class StartSpec(_Spec):
+    """A start pose: position in the mission frame, heading in rad (counter-clockwise from +x)."""
+
+    x: float
+    y: float
+    heading: float = 0.0
+
+
+class VehiclesSpec(_Spec):
+    """The team and the planner's vehicle model (eq. 11, 15, 21, 23)."""
+
+    count: int = 1
+    model: Literal["point", "dubins1", "dubins2"] = "dubins2"
+    speed: Pair = (5.0, 10.0)  # v_min, v_max [length/s]
+    turn_rate: Pair = (-0.3, 0.3)  # omega_min, omega_max [rad/s]
+    accel: Pair = (-7.0, 7.0)  # F_min, F_max [length/s^2]
+    angular_accel: Pair = (-0.5, 0.5)  # T_min, T_max [rad/s^2]
+    c_v: float = 0.01
+    c_omega: float = 0.25
+    altitude: Pair = (50.0, 100.0)  # band for the layers Z_d [length]
+    min_vertical_separation: float = 10.0
+    start: list[StartSpec] = []
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.count <= 256:
+            raise ValueError(f"count: expected 1..256 vehicles, got {self.count}")
+        _range("speed", self.speed)
+        if self.speed[0] < 0:
+            raise ValueError(f"speed: expected v_min >= 0, got {self.speed[0]}")
+        for name in ("turn_rate", "accel", "angular_accel"):
+            lo, hi = getattr(self, name)
+            _range(name, (lo, hi))
+            if not lo < 0 < hi:
+                raise ValueError(f"{name}: expected [min, max] with min < 0 < max, got {[lo, hi]}")
+        _range("altitude", self.altitude, allow_equal=True)
+        if self.c_v < 0 or self.c_omega < 0:
+            raise ValueError("c_v, c_omega: expected non-negative damping coefficients")
+        if not self.min_vertical_separation > 0:
+            raise ValueError("min_vertical_separation: expected a positive length")
+
+
+class CoverageSpec(_Spec):
+    modes: int = 50  # K: modes 0..K per axis (sec. IV)
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.modes <= 512:
+            raise ValueError(f"modes: expected 1..512, got {self.modes}")
+
+
+class MissionSpec(_Spec):
+    """Timing in mission seconds (sec. III.B, IV)."""
+
+    duration: float = 600.0  # T_f, maximum flyable time
+    dt: float = 0.05  # planner integration step
+    replan_period: float = 1.0
+    horizon: float = 5.0  # T of eq. 33
+    record_rate: float = 10.0  # Hz of the recorded trajectory and metric
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("duration", "dt", "replan_period", "horizon", "record_rate"):
+            val = getattr(self, name)
+            if not (val > 0 and math.isfinite(val)):
+                raise ValueError(f"{name}: expected a positive number, got {val}")
+        if self.horizon < self.replan_period:
+            raise ValueError("horizon: expected horizon >= replan_period")
+        if self.dt > self.replan_period:
+            raise ValueError("dt: expected dt <= replan_period")
+        if 1.0 / self.record_rate < self.dt - 1e-12:
+            raise ValueError("record_rate: expected at most 1/dt")
+
+
+class Scenario(_Spec):
+    """A whole mission: what `smc sim` and `smc run` fly."""
+
+    name: str
+    description: str = ""
+    region: RegionSpec = msgspec.field(default_factory=RegionSpec)
+    prior: PriorSpec = msgspec.field(default_factory=PriorSpec)
+    coverage: CoverageSpec = msgspec.field(default_factory=CoverageSpec)
+    vehicles: VehiclesSpec = msgspec.field(default_factory=VehiclesSpec)
+    mission: MissionSpec = msgspec.field(default_factory=MissionSpec)
+    source: str = ""  # the file it came from (set by the loader, not by the file)
+
+
+def shipped() -> list[str]:
+    """Names of the scenarios that ship with the package."""
+    root = resources.files("smc") / "scenarios"
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def resolve(name_or_path: str) -> Path:
+    """A path to an existing file, or the name of a shipped scenario."""
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    shipped_path = Path(str(resources.files("smc") / "scenarios" / f"{name_or_path}.toml"))
+    if shipped_path.is_file():
+        return shipped_path
+    raise ScenarioError(
+        f"{name_or_path}: no such scenario file, nor a shipped scenario "
+        f"(shipped: {', '.join(shipped())})"
+    )
+
+
+def load(name_or_path: str) -> Scenario:
+    """Read and validate a scenario file; raise ScenarioError naming file and field."""
+    path = resolve(name_or_path)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise ScenarioError(f"{path}: cannot read: {e.strerror}") from None
+    return loads(data, source=str(path))
+
+
+def loads(data: bytes | str, source: str = "<string>") -> Scenario:
+    if isinstance(data, str):
+        data = data.encode()
+    try:
+        sc = msgspec.toml.decode(data, type=Scenario)
+    except msgspec.ValidationError as e:
+        raise ScenarioError(f"{source}: {_readable(str(e))}") from None
+    except (msgspec.DecodeError, UnicodeDecodeError) as e:
+        raise ScenarioError(f"{source}: not valid TOML: {e}") from None
+    if sc.source:
+        raise ScenarioError(f"{source}: at `source`: a field set by the loader, not the file")
+    return msgspec.structs.replace(sc, source=source)
+
+
+def _readable(msg: str) -> str:
+    """'Expected `float`, got `str` - at `$.region.x[1]`' -> 'at `region.x[1]`: expected ...'."""
+    text, sep, where = msg.rpartition(" - at ")
+    if not sep:
+        return msg[0].lower() + msg[1:]
+    where = where.strip("`").removeprefix("$").lstrip(".") or "top level"
+    return f"at `{where}`: {text[0].lower() + text[1:]}"
