@@ -97,9 +97,11 @@ class PriorSpec(_Spec):
 
     def __post_init__(self) -> None:
         if self.kind == "gaussian_mixture" and not self.gaussians:
-            raise ValueError("gaussians: kind 'gaussian_mixture' needs at least one [[prior.gaussians]]")
+            raise ValueError(
+                "gaussians: kind 'gaussian_mixture' needs at least one [[prior.gaussians]]")
         if self.kind != "gaussian_mixture" and self.gaussians:
-            raise ValueError(f"gaussians: only used with kind 'gaussian_mixture', not {self.kind!r}")
+            raise ValueError(
+                f"gaussians: only used with kind 'gaussian_mixture', not {self.kind!r}")
         if self.kind == "grid" and not self.file:
             raise ValueError("file: kind 'grid' needs file = 'path/to/prior.npy'")
 
@@ -237,6 +239,9 @@ def _readable(msg: str) -> str:
     """'Expected `float`, got `str` - at `$.region.x[1]`' -> 'at `region.x[1]`: expected ...'."""
     text, sep, where = msg.rpartition(" - at ")
     if not sep:
-        return msg[0].lower() + msg[1:]
-    where = where.strip("`").removeprefix("$").lstrip(".") or "top level"
-    return f"at `{where}`: {text[0].lower() + text[1:]}"
+        text, where = msg, ""
+    where = where.strip("`").removeprefix("$").lstrip(".")
+    field, colon, rest = text.partition(": ")
+    if colon and field.isidentifier():  # our own checks say "field: what was expected"
+        where, text = f"{where}.{field}" if where else field, rest
+    return f"at `{where or 'top level'}`: {text[0].lower() + text[1:]}"

@@ -53,18 +53,18 @@ def simulate(mission: Mission, progress: Callable[[float, float], None] | None =
         n_exec = min(per_replan, n_total - step)
         for i in range(n_exec):
             if (step + i) % every == 0:
-                rows.append((plan.t[i], plan.x[i], plan.y[i], plan.heading[i], plan.speed[i],
-                             plan.turn_rate[i]))
+                rows.append(((step + i) * m.dt, plan.x[i], plan.y[i], plan.heading[i],
+                             plan.speed[i], plan.turn_rate[i]))
             coverage.add_samples(plan.x[i], plan.y[i], m.dt)
             if (step + i + 1) % every == 0:
-                metric_t.append(coverage.t)
+                metric_t.append((step + i + 1) * m.dt)
                 phis.append(coverage.phi)
         step += n_exec
         state = plan.state_at(n_exec)
         if progress is not None:
             progress(coverage.t, phis[-1] if phis else float("nan"))
     if step % every == 0:  # the final sample, at t = duration
-        rows.append((plan.t[n_exec], plan.x[n_exec], plan.y[n_exec], plan.heading[n_exec],
+        rows.append((step * m.dt, plan.x[n_exec], plan.y[n_exec], plan.heading[n_exec],
                      plan.speed[n_exec], plan.turn_rate[n_exec]))
     t, x, y, heading, speed, turn = (np.array(c) for c in zip(*rows, strict=True))
     return SimResult(t=t, x=x, y=y, z=np.broadcast_to(m.altitudes, x.shape).copy(),

@@ -1,0 +1,32 @@
+"""Shared fixtures: shipped scenarios, and the same scenario rescaled and shifted."""
+
+from __future__ import annotations
+
+import msgspec
+import pytest
+
+from smc import scenario
+
+
+@pytest.fixture(scope="session")
+def bimodal():
+    return scenario.load("bimodal")
+
+
+def rescaled(sc: scenario.Scenario, s: float, dx: float = 0.0, dy: float = 0.0):
+    """The same scenario with every length multiplied by s and the origin moved by (dx, dy)."""
+    r, v, p = sc.region, sc.vehicles, sc.prior
+    rep = msgspec.structs.replace
+    region = rep(r, x=(r.x[0] * s + dx, r.x[1] * s + dx), y=(r.y[0] * s + dy, r.y[1] * s + dy),
+                 units=f"{r.units}*{s}")
+    gaussians = [rep(g, mean=(g.mean[0] * s + dx, g.mean[1] * s + dy),
+                     sigma=(g.sigma[0] * s, g.sigma[1] * s)) for g in p.gaussians]
+    zones = [rep(z, polygon=[(a * s + dx, b * s + dy) for a, b in z.polygon])
+             for z in p.zero_zones]
+    start = [rep(q, x=q.x * s + dx, y=q.y * s + dy) for q in v.start]
+    vehicles = rep(v, speed=(v.speed[0] * s, v.speed[1] * s),
+                   accel=(v.accel[0] * s, v.accel[1] * s),
+                   altitude=(v.altitude[0] * s, v.altitude[1] * s),
+                   min_vertical_separation=v.min_vertical_separation * s, start=start)
+    return rep(sc, region=region, prior=rep(p, gaussians=gaussians, zero_zones=zones),
+               vehicles=vehicles)
