@@ -27,7 +27,8 @@ def run(tmp_path_factory):
 
 def test_writes_every_file(run):
     out, proc = run
-    for name in ("trajectory.csv", "metric.csv", "prior.npz", "trajectory.png", "metric.png"):
+    for name in ("trajectory.csv", "commands.csv", "metric.csv", "prior.npz", "trajectory.png",
+                 "metric.png", "tracking.png"):
         assert (out / name).stat().st_size > 0, name
     assert (out / "trajectory.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "bimodal: 2 vehicle(s)" in proc.stdout and "phi" in proc.stdout
@@ -42,8 +43,13 @@ def test_trajectory_csv_layout(run):
     dt = np.diff(tr["t"])
     assert dt.max() <= 0.1 + 1e-9  # 10 Hz of mission time or finer
     assert tr["t"][0] == 0.0 and tr["t"][-1] == pytest.approx(120.0)
-    assert len(set(tr["z"][0])) == 2  # each vehicle its own altitude layer
-    assert (tr["speed"] >= 5.0 - 1e-6).all() and (tr["speed"] <= 10.0 + 1e-6).all()
+    assert len(set(np.round(tr["z"][-1]))) == 2  # each vehicle its own altitude layer
+    cmd = records.read_trajectory(out / "commands.csv")
+    assert (open(out / "commands.csv").readline().strip()
+            == "t,vehicle,x,y,z,heading,speed,turn_rate")
+    # the planner's commands respect its model's limits; the vehicle flies them closely
+    assert (cmd["speed"] >= 5.0 - 1e-6).all() and (cmd["speed"] <= 10.0 + 1e-6).all()
+    assert sorted(set(cmd["z"][-1])) == [50.0, 100.0]
 
 
 def test_metric_and_prior_files(run):
@@ -80,3 +86,11 @@ def test_bad_scenario_is_a_clear_error(tmp_path):
 def test_bad_arguments_are_rejected(tmp_path):
     proc = smc("sim", "bimodal", "--vehicles", "0", "--out", str(tmp_path), check=False)
     assert proc.returncode == 2 and "positive" in proc.stderr
+
+
+def test_ideal_model_mode(tmp_path):
+    proc = smc("sim", "uniform", "--ideal", "--duration", "60", "--out", str(tmp_path),
+               "--quiet")
+    assert "ideal model" in proc.stdout
+    tr = records.read_trajectory(tmp_path / "trajectory.csv")
+    assert (tr["speed"] >= 5.0 - 1e-6).all() and (tr["speed"] <= 10.0 + 1e-6).all()

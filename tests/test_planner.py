@@ -7,9 +7,9 @@ import pytest
 
 from smc.altitude import assign_layers, layer_count
 from smc.coverage import CoverageState
+from smc.ideal import simulate
 from smc.mission import Mission
 from smc.planner import Planner
-from smc.sim import simulate
 from smc.vehicles import Model, VehicleState
 
 MODELS = ["point", "dubins1", "dubins2"]

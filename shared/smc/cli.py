@@ -1,23 +1,28 @@
-"""The `smc` command: `smc sim` flies a scenario in closed loop and writes its records.
+"""The `smc` command.
 
-    smc sim SCENARIO [--vehicles N] [--duration S] [--seed N]
-                     [--model point|dubins1|dubins2] --out DIR
-    smc scenarios            list the shipped scenarios
+    smc sim SCENARIO [--vehicles N] [--duration S] [--seed N] [--model M] --out DIR [--ideal]
+    smc run SCENARIO [--vehicles N] [--speed X] [--duration S] [--seed N] --out DIR
+    smc export LOG.mcap --out DIR
+    smc service NAME --scenario FILE --zenoh CONFIG [--id N] [--mission NAME] [--log PATH]
+    smc scenarios
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
+import threading
 import time
 from pathlib import Path
 
 from smc import scenario as scenarios
 
+SERVICES = ("vehicle-sim", "atr-sensor", "fusion", "coordinator", "recorder")
+
 
 def main(argv: list[str] | None = None) -> int:
-    parser = _parser()
-    args = parser.parse_args(argv)
+    args = _parser().parse_args(argv)
     try:
         return args.func(args)
     except scenarios.ScenarioError as e:
@@ -29,23 +34,50 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="smc", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="smc", description="SMC coverage and search for UAV teams",
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=__doc__.split("\n\n", 1)[1])
     sub = p.add_subparsers(dest="command", required=True)
 
-    s = sub.add_parser("sim", help="closed-loop SMC mission on the planner's vehicle model")
-    s.add_argument("scenario", help="scenario file, or the name of a shipped one")
-    s.add_argument("--vehicles", type=_positive_int, help="number of vehicles")
-    s.add_argument("--duration", type=_positive_float, help="mission time [s] (default T_f)")
-    s.add_argument("--seed", type=int, help="seed (default: the scenario's)")
+    s = sub.add_parser("sim", help="the services in one process on a simulated network")
+    _mission_args(s)
     s.add_argument("--model", choices=["point", "dubins1", "dubins2"],
                    help="vehicle model of the planner (default: the scenario's)")
-    s.add_argument("--out", required=True, type=Path, help="output folder")
-    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--ideal", action="store_true",
+                   help="fly the planner's own model instead of the vehicle simulator")
     s.set_defaults(func=_cmd_sim)
+
+    r = sub.add_parser("run", help="every service as its own process over Zenoh")
+    _mission_args(r)
+    r.add_argument("--speed", type=_positive_float, default=1.0,
+                   help="mission seconds per wall second (default 1)")
+    r.add_argument("--mission", default=None, help="mission name (key namespace)")
+    r.set_defaults(func=_cmd_run)
+
+    e = sub.add_parser("export", help="the CSV files and figures of an MCAP mission log")
+    e.add_argument("log", type=Path)
+    e.add_argument("--out", required=True, type=Path)
+    e.set_defaults(func=_cmd_export)
+
+    sv = sub.add_parser("service", help="run one service over Zenoh")
+    sv.add_argument("name", choices=SERVICES)
+    from smc.runtime.node import add_arguments
+
+    add_arguments(sv)
+    sv.set_defaults(func=_cmd_service)
 
     ls = sub.add_parser("scenarios", help="list the shipped scenarios")
     ls.set_defaults(func=_cmd_scenarios)
     return p
+
+
+def _mission_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario file, or the name of a shipped one")
+    p.add_argument("--vehicles", type=_positive_int, help="number of vehicles")
+    p.add_argument("--duration", type=_positive_float, help="mission time [s] (default T_f)")
+    p.add_argument("--seed", type=int, help="seed (default: the scenario's)")
+    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def _positive_int(text: str) -> int:
@@ -64,17 +96,26 @@ def _positive_float(text: str) -> float:
 
 def _cmd_scenarios(args) -> int:
     for name in scenarios.shipped():
-        sc = scenarios.load(name)
-        print(f"{name:12s} {sc.description}")
+        print(f"{name:12s} {scenarios.load(name).description}")
     return 0
 
 
-def _cmd_sim(args) -> int:
+def _cmd_service(args) -> int:
+    from smc.runtime import node
+
+    return node.run(args.name, args)
+
+
+def _bar(total: float, desc: str, quiet: bool):
     from tqdm import tqdm
 
-    from smc import plots, records
+    return tqdm(total=round(total), unit="s", desc=desc, disable=quiet or None, leave=False,
+                dynamic_ncols=True, bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} s "
+                "[{elapsed}<{remaining}{postfix}]")
+
+
+def _cmd_sim(args) -> int:
     from smc.mission import Mission
-    from smc.sim import simulate
 
     sc = scenarios.load(args.scenario)
     mission = Mission.from_scenario(sc, vehicles=args.vehicles, duration=args.duration,
@@ -83,32 +124,138 @@ def _cmd_sim(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     if mission.shared_layers:
         print(f"smc: warning: {mission.n_vehicles} vehicles do not fit the altitude band at "
-              f"the minimum separation; some share a layer", file=sys.stderr)
+              "the minimum separation; some share a layer", file=sys.stderr)
+    bar = _bar(mission.duration, f"{sc.name} sim", args.quiet)
+    wall = time.perf_counter()
+    if args.ideal:
+        summary = _sim_ideal(mission, out, bar)
+    else:
+        summary = _sim_services(mission, out, bar)
+    wall = time.perf_counter() - wall
+    bar.close()
+    phi = summary["phi"]
+    kind = "ideal model" if args.ideal else "services, in-process"
+    print(f"{sc.name}: {mission.n_vehicles} vehicle(s), {mission.model.label}, {kind}; "
+          f"{mission.duration:g} s of mission in {wall:.1f} s "
+          f"({mission.duration / wall:.0f}x real time); phi {phi[0]:.3g} -> {phi[-1]:.3g}"
+          f"{_tracking_text(summary)}; wrote {out}/")
+    return 0
 
-    bar = tqdm(total=round(mission.duration), unit="s", desc=f"{sc.name} sim",
-               disable=args.quiet or None, leave=False, dynamic_ncols=True)
+
+def _sim_services(mission, out: Path, bar) -> dict:
+    from smc.export import write_outputs
+    from smc.runtime.simulated import build
+
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
+                        format="%(name)s %(levelname)s %(message)s")
+    sm = build(mission)
+    sm.run_until(mission.duration, progress=lambda t: bar.update(round(t) - bar.n), step=10.0)
+    sm.stop()
+    title = f"{mission.scenario.name}: {mission.n_vehicles} x {mission.model.label}, " \
+            f"{mission.duration:g} s (sim)"
+    return write_outputs(sm.sink.messages, mission, out, title=title)
+
+
+def _sim_ideal(mission, out: Path, bar) -> dict:
+    from smc import plots, records
+    from smc.ideal import simulate
 
     def progress(t: float, phi: float) -> None:
         bar.update(round(t) - bar.n)
         bar.set_postfix_str(f"phi={phi:.4f}", refresh=False)
 
-    wall = time.perf_counter()
     res = simulate(mission, progress)
-    wall = time.perf_counter() - wall
-    bar.close()
-
     records.write_trajectory(out / "trajectory.csv", res.t, res.x, res.y, res.z, res.heading,
                              res.speed, res.turn_rate)
     records.write_metric(out / "metric.csv", res.metric_t, res.phi)
     records.write_prior(out / "prior.npz", mission.grid, mission.density)
-    title = f"{sc.name}: {mission.n_vehicles} x {mission.model.label}, {mission.duration:g} s"
-    plots.trajectory_figure(out / "trajectory.png", mission.grid, mission.density, res.x,
-                            res.y, mission.zones, title=title, units=sc.region.units)
+    title = f"{mission.scenario.name}: {mission.n_vehicles} x {mission.model.label}, " \
+            f"{mission.duration:g} s (ideal)"
+    paths = [(res.x[:, j], res.y[:, j]) for j in range(res.x.shape[1])]
+    plots.trajectory_figure(out / "trajectory.png", mission.grid, mission.density, paths,
+                            mission.zones, title=title, units=mission.scenario.region.units)
     plots.metric_figure(out / "metric.png", res.metric_t, res.phi, title=title)
-    print(f"{sc.name}: {mission.n_vehicles} vehicle(s), {mission.model.label}, "
-          f"{mission.duration:g} s of mission in {wall:.1f} s "
-          f"({mission.duration / wall:.0f}x real time); phi {res.phi[0]:.3g} -> "
-          f"{res.phi[-1]:.3g}; wrote {out}/")
+    return {"phi": res.phi}
+
+
+def _tracking_text(summary: dict) -> str:
+    err = summary.get("tracking_error")
+    if not err:
+        return ""
+    import numpy as np
+
+    e = np.concatenate([v[:, 1] for v in err.values()]) if err else np.array([])
+    return f"; tracking error median {np.median(e):.2f}, max {e.max():.2f}" if len(e) else ""
+
+
+def _cmd_run(args) -> int:
+    import signal
+
+    from smc.export import export_mcap
+    from smc.runtime import launcher
+
+    sc = scenarios.load(args.scenario)
+    out: Path = args.out
+    n = args.vehicles or sc.vehicles.count
+    duration = args.duration or sc.mission.duration
+    mission_name = args.mission or f"{sc.name}-{int(time.time())}"
+    stop = threading.Event()
+    interrupted = []
+
+    def on_sigint(*_):
+        interrupted.append(True)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_sigint)
+    signal.signal(signal.SIGTERM, on_sigint)
+    bar = _bar(duration, f"{sc.name} run", args.quiet)
+
+    def progress(t: float, status) -> None:
+        bar.update(min(round(t), round(duration)) - bar.n)
+        if status is not None:
+            phi = "-" if status.phi is None else f"{status.phi:.4f}"
+            bar.set_postfix_str(f"phi={phi} live={len(status.live)}/{n}", refresh=False)
+
+    wall = time.perf_counter()
+    try:
+        launch = launcher.run(sc, out, vehicles=args.vehicles, speed=args.speed,
+                              duration=duration, seed=args.seed, mission=mission_name,
+                              progress=progress, stop_event=stop)
+    except launcher.LaunchError as e:
+        bar.close()
+        print(f"smc: error: {e}", file=sys.stderr)
+        if (out / "mission.mcap").exists():
+            _export_quietly(out)
+        return 1
+    wall = time.perf_counter() - wall
+    bar.close()
+    summary = export_mcap(launch.mcap, out)
+    phi = summary["phi"]
+    phi_text = f"phi {phi[0]:.3g} -> {phi[-1]:.3g}" if len(phi) else "no metric"
+    print(f"{sc.name}: {n} vehicle(s) over Zenoh, {duration:g} s of mission at x{args.speed:g} "
+          f"in {wall:.1f} s wall; {phi_text}{_tracking_text(summary)}; "
+          f"log {launch.mcap}; wrote {out}/")
+    return 130 if interrupted else 0
+
+
+def _export_quietly(out: Path) -> None:
+    from smc.export import export_mcap
+
+    try:
+        export_mcap(out / "mission.mcap", out)
+        print(f"smc: exported what was recorded into {out}/", file=sys.stderr)
+    except Exception as e:  # the log may be empty if the recorder died first
+        print(f"smc: could not export the partial log: {e}", file=sys.stderr)
+
+
+def _cmd_export(args) -> int:
+    from smc.export import export_mcap
+
+    if not args.log.is_file():
+        print(f"smc: error: {args.log}: no such file", file=sys.stderr)
+        return 2
+    summary = export_mcap(args.log, args.out)
+    print(f"exported {args.log} ({len(summary['vehicles'])} vehicle(s)) into {args.out}/")
     return 0
 
 

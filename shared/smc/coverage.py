@@ -35,11 +35,12 @@ class CoverageState:
             self.basis, self.region, self.mu, self.S.copy(), self.t, self.vehicle_time
         )
 
-    def add_samples(self, x, y, dt: float) -> None:
+    def add_samples(self, x, y, dt) -> None:
         """Integrate dS_k/dt = W_k = sum_j f_k(z_j) - N mu_k (eq. 9) over samples.
 
-        x, y: positions in the mission frame, shape (n_steps, N) (or (N,) for one step),
-        each sample standing for a time dt (left Riemann sum, as the planner integrates).
+        x, y: positions in the mission frame, shape (n_steps, N) (or (N,) for one step);
+        dt: the time each sample stands for, a scalar (then t advances by n_steps dt) or an
+        array like x (left Riemann sum, as the planner integrates).
         """
         x = np.atleast_2d(np.asarray(x, dtype=float))
         y = np.atleast_2d(np.asarray(y, dtype=float))
@@ -47,16 +48,20 @@ class CoverageState:
             raise ValueError("x and y must have the same shape")
         if not (np.isfinite(x).all() and np.isfinite(y).all()):
             raise ValueError("positions must be finite")
-        n_steps = x.shape[0]
+        w = np.broadcast_to(np.asarray(dt, dtype=float), x.shape)
+        if not (np.isfinite(w).all() and (w >= 0).all()):
+            raise ValueError("dt must be finite and non-negative")
         inside = self.region.contains(x, y)  # time outside U is not coverage of U
         u, v = self.region.to_unit(x[inside], y[inside])
+        w = w[inside]
         pk = np.pi * self.basis.k
         cu = np.cos(np.outer(u, pk))
         cv = np.cos(np.outer(v, pk))
-        n_in = int(inside.sum())
-        self.S += dt * (cu.T @ cv / self.basis.h - n_in * self.mu)
-        self.vehicle_time += dt * n_in
-        self.t += dt * n_steps
+        total = float(w.sum())
+        self.S += (cu * w[:, None]).T @ cv / self.basis.h - total * self.mu
+        self.vehicle_time += total
+        if np.ndim(dt) == 0:
+            self.t += float(dt) * x.shape[0]
 
     def set_prior(self, mu: np.ndarray) -> None:
         """Replace mu_k keeping the coverage already flown: S_k = (c_k - mu_k) N t.

@@ -59,8 +59,9 @@ class Planner:
         self._ih = 1.0 / np.sqrt(np.where(basis.k == 0, 1.0, 0.5))  # 1/h_k = ih[k1] ih[k2]
 
     def plan(self, state: VehicleState, coverage: CoverageState, altitudes,
-             n_steps: int | None = None) -> Plan:
-        """Roll the model forward under SMC from `state`, on a copy of the coverage state."""
+             n_steps: int | None = None, t0: float | None = None) -> Plan:
+        """Roll the model forward under SMC from `state` at mission time t0 (default: the
+        coverage state's time), on a copy of the coverage state."""
         n = self.n_steps if n_steps is None else int(n_steps)
         S = coverage.S.copy()
         kernel_state = self.initial_state(state)
@@ -71,11 +72,19 @@ class Planner:
         x, y = self.region.from_scaled(record[:, :, PX], record[:, :, PY])
         L = self.region.scale
         return Plan(
-            t=coverage.t + self.dt * np.arange(n + 1), x=x, y=y,
+            t=(coverage.t if t0 is None else t0) + self.dt * np.arange(n + 1), x=x, y=y,
             heading=record[:, :, THETA], speed=record[:, :, SPEED] * L,
             turn_rate=record[:, :, TURN], z=np.asarray(altitudes, dtype=float).copy(),
             inside_time=inside,
         )
+
+    def warm_up(self) -> None:
+        """Load (or compile) the kernel now, not at the first replan of a mission."""
+        S = np.zeros((self.basis.K + 1,) * 2)
+        state = np.zeros((1, 7))
+        state[0, :2] = 0.5
+        rollout(int(self.model), 1, self.dt, S, S, self.basis.Lambda, self._ih, 1.0, 1.0,
+                self._lim, state, np.empty((2, 1, 5)))
 
     def initial_state(self, state: VehicleState) -> np.ndarray:
         """Kernel state (px, py, theta, v, omega, alpha, beta), scaled frame.

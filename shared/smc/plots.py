@@ -12,9 +12,9 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Polygon, Rectangle  # noqa: E402
 
 
-def trajectory_figure(path: Path, grid, density, x, y, zones=(), title: str = "",
-                      units: str = "") -> None:
-    """Trajectories (n, N) over the prior density, the region outlined, zones hatched."""
+def trajectory_figure(path: Path, grid, density, paths, zones=(), title: str = "",
+                      units: str = "", labels=None) -> None:
+    """Trajectories [(x, y), ...] over the prior density, the region outlined, zones hatched."""
     fig, ax = plt.subplots(figsize=(7, 6.2), layout="constrained")
     r = grid.region
     density = np.asarray(density, float)
@@ -25,16 +25,23 @@ def trajectory_figure(path: Path, grid, density, x, y, zones=(), title: str = ""
         ax.add_patch(Polygon(poly, closed=True, facecolor="0.6", edgecolor="0.3", alpha=0.7,
                              hatch="//"))
     colours = plt.get_cmap("tab10")
-    for j in range(np.shape(x)[1]):
-        c = colours(j % 10)
-        ax.plot(x[:, j], y[:, j], lw=0.8, color=c, label=f"vehicle {j}")
-        ax.plot(x[0, j], y[0, j], "o", color=c, ms=6, mec="k")
-        ax.plot(x[-1, j], y[-1, j], "s", color=c, ms=6, mec="k")
+    labels = list(range(len(paths))) if labels is None else list(labels)
+    xs = [r.x_min, r.x_max]
+    ys = [r.y_min, r.y_max]
+    for j, (x, y) in enumerate(paths):
+        if len(x) == 0:
+            continue
+        c = colours(labels[j] % 10)
+        ax.plot(x, y, lw=0.8, color=c, label=f"vehicle {labels[j]}")
+        ax.plot(x[0], y[0], "o", color=c, ms=6, mec="k")
+        ax.plot(x[-1], y[-1], "s", color=c, ms=6, mec="k")
+        xs += [np.min(x), np.max(x)]
+        ys += [np.min(y), np.max(y)]
     ax.add_patch(Rectangle((r.x_min, r.y_min), r.width, r.height, fill=False, lw=2,
                            edgecolor="tab:green"))
     pad = 0.08 * max(r.width, r.height)
-    ax.set_xlim(min(r.x_min, np.min(x)) - pad, max(r.x_max, np.max(x)) + pad)
-    ax.set_ylim(min(r.y_min, np.min(y)) - pad, max(r.y_max, np.max(y)) + pad)
+    ax.set_xlim(min(xs) - pad, max(xs) + pad)
+    ax.set_ylim(min(ys) - pad, max(ys) + pad)
     ax.set_aspect("equal")
     ax.set_xlabel(f"x [{units}]" if units else "x")
     ax.set_ylabel(f"y [{units}]" if units else "y")
@@ -61,4 +68,34 @@ def metric_figure(path: Path, t, phi, title: str = "") -> None:
     ax.set_title(title or "Coverage metric (eq. 2)")
     ax.legend()
     fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def tracking_figure(path: Path, actual: dict, commanded: dict, title: str = "",
+                    units: str = "", max_vehicles: int = 4) -> None:
+    """Commanded against actual x and y over time, per vehicle (like the paper's Fig. 8b).
+
+    actual, commanded: vehicle -> array (n, 7) of t, x, y, z, heading, speed, turn_rate.
+    """
+    vehicles = sorted(actual)[:max_vehicles] or [None]
+    fig, axes = plt.subplots(len(vehicles), 2, figsize=(10, 2.6 * len(vehicles)),
+                             layout="constrained", squeeze=False, sharex=True)
+    for row, v in enumerate(vehicles):
+        for col, (k, name) in enumerate(((1, "x"), (2, "y"))):
+            ax = axes[row, col]
+            if v is not None:
+                a = actual[v]
+                ax.plot(a[:, 0], a[:, k], color="tab:blue", lw=1.2, label="actual")
+                c = commanded.get(v)
+                if c is not None and len(c):
+                    ax.plot(c[:, 0], c[:, k], color="tab:red", lw=0.9, ls="--",
+                            label="commanded")
+            ax.set_ylabel(f"vehicle {v}: {name}" + (f" [{units}]" if units else ""))
+            ax.grid(True, alpha=0.3)
+            if row == 0:
+                ax.legend(loc="upper right", fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("mission time t [s]")
+    fig.suptitle(title or "Tracking of position: commanded (red) and actual (blue)")
+    fig.savefig(path, dpi=110)
     plt.close(fig)

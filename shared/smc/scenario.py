@@ -178,6 +178,75 @@ class MissionSpec(_Spec):
             raise ValueError("record_rate: expected at most 1/dt")
 
 
+class VehicleSimSpec(_Spec):
+    """The vehicle simulator's autopilot and disturbances (of higher fidelity than the
+    planner's model). Lengths in the scenario's units; defaults are in feet."""
+
+    state_rate: float = 10.0  # Hz of published state estimates
+    physics_dt: float = 0.02  # integration step [s]
+    kp: float = 1.0  # position feedback [1/s^2]
+    kd: float = 1.8  # velocity feedback [1/s]
+    lag: float = 0.25  # first-order response lag of the acceleration [s]
+    accel_max: float = 10.0  # horizontal acceleration limit [length/s^2]
+    turn_rate_max: float = 0.6  # ground-track turn-rate limit [rad/s]
+    speed_max: float = 15.0  # airspeed limit [length/s]
+    climb_rate_max: float = 3.0  # [length/s]
+    kz: float = 1.0  # altitude-hold gain [1/s]
+    wind_speed: float = 2.0  # mean wind [length/s], direction drawn from the seed
+    gust_sigma: float = 1.0  # gust standard deviation [length/s] (Ornstein-Uhlenbeck)
+    gust_tau: float = 5.0  # gust correlation time [s]
+    noise_position: float = 0.5  # state-estimate noise, standard deviations
+    noise_velocity: float = 0.2
+    noise_heading: float = 0.01
+    latency: float = 0.1  # command latency [s]
+    command_timeout: float = 2.0  # loiter when no fresh command for this long [s]
+
+    def __post_init__(self) -> None:
+        for name in self.__struct_fields__:
+            val = getattr(self, name)
+            if not (math.isfinite(val) and val >= 0):
+                raise ValueError(f"{name}: expected a finite, non-negative number, got {val}")
+        for name in ("state_rate", "physics_dt", "lag", "accel_max", "turn_rate_max",
+                     "speed_max", "climb_rate_max", "gust_tau", "command_timeout"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name}: expected a positive number")
+
+
+class SensorSpec(_Spec):
+    """The downward camera (sec. IV, sensor parameters)."""
+
+    radius: float = 25.0  # R, circular field of view [length]
+    look_rate: float = 1.0  # Hz
+
+    def __post_init__(self) -> None:
+        if not (self.radius > 0 and math.isfinite(self.radius)):
+            raise ValueError(f"radius: expected a positive length, got {self.radius}")
+        if not (self.look_rate > 0 and math.isfinite(self.look_rate)):
+            raise ValueError(f"look_rate: expected a positive rate, got {self.look_rate}")
+
+
+class CoordinatorSpec(_Spec):
+    stale_timeout: float = 2.0  # drop a vehicle from planning after this long silent [s]
+
+    def __post_init__(self) -> None:
+        if not (self.stale_timeout > 0 and math.isfinite(self.stale_timeout)):
+            raise ValueError(f"stale_timeout: expected a positive time, got {self.stale_timeout}")
+
+
+class NetworkSpec(_Spec):
+    """The simulated network of the in-process transport (ignored over Zenoh)."""
+
+    delay: float = 0.0  # [s]
+    jitter: float = 0.0  # extra uniform delay in [0, jitter] [s]
+    loss: float = 0.0  # probability a message is lost
+
+    def __post_init__(self) -> None:
+        if not (0 <= self.delay < 60 and 0 <= self.jitter < 60):
+            raise ValueError("delay, jitter: expected seconds in [0, 60)")
+        if not 0 <= self.loss < 1:
+            raise ValueError(f"loss: expected a probability in [0, 1), got {self.loss}")
+
+
 class Scenario(_Spec):
     """A whole mission: what `smc sim` and `smc run` fly."""
 
@@ -188,6 +257,10 @@ class Scenario(_Spec):
     coverage: CoverageSpec = msgspec.field(default_factory=CoverageSpec)
     vehicles: VehiclesSpec = msgspec.field(default_factory=VehiclesSpec)
     mission: MissionSpec = msgspec.field(default_factory=MissionSpec)
+    vehicle_sim: VehicleSimSpec = msgspec.field(default_factory=VehicleSimSpec)
+    sensor: SensorSpec = msgspec.field(default_factory=SensorSpec)
+    coordinator: CoordinatorSpec = msgspec.field(default_factory=CoordinatorSpec)
+    network: NetworkSpec = msgspec.field(default_factory=NetworkSpec)
     source: str = ""  # the file it came from (set by the loader, not by the file)
 
 
@@ -233,6 +306,22 @@ def loads(data: bytes | str, source: str = "<string>") -> Scenario:
     if sc.source:
         raise ScenarioError(f"{source}: at `source`: a field set by the loader, not the file")
     return msgspec.structs.replace(sc, source=source)
+
+
+def dumps(sc: Scenario) -> bytes:
+    """The scenario as TOML (every field explicit), e.g. the effective scenario of a run."""
+    import tomli_w
+
+    return tomli_w.dumps(_drop_none(msgspec.to_builtins(msgspec.structs.replace(sc, source=""))),
+                         ).encode()
+
+
+def _drop_none(obj):
+    if isinstance(obj, dict):
+        return {k: _drop_none(v) for k, v in obj.items() if v is not None and k != "source"}
+    if isinstance(obj, list):
+        return [_drop_none(v) for v in obj]
+    return obj
 
 
 def _readable(msg: str) -> str:

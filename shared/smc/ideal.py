@@ -1,4 +1,4 @@
-"""Closed-loop run of the receding-horizon planner on its own vehicle model (`smc sim`).
+"""Closed-loop run of the receding-horizon planner on its own vehicle model (`smc sim --ideal`).
 
 Every replan period the planner plans T ahead from the current states and the shared
 coverage state; the vehicles fly the first replan period of it exactly; the coverage state

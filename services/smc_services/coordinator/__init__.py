@@ -1,0 +1,131 @@
+"""coordinator: shared-coverage SMC for every live vehicle, from their reported states.
+
+    subscribes  smc/<m>/vehicle/*/state          VehicleState (feedback, sec. III.B)
+                smc/<m>/fusion/targets           TargetBeliefs (the adapted prior, later)
+                liveliness smc/<m>/alive/vehicle-sim/*   joins and leaves
+    publishes   smc/<m>/vehicle/<id>/command     TrajectoryCommand (eq. 33), every replan
+                smc/<m>/coordinator/status       MissionStatus: phi, live vehicles, layers
+    parameters  [mission] replan_period, horizon, dt; [vehicles] model and limits, altitude
+                band; [coordinator] stale_timeout
+
+Each state report is a sample of the coverage C_t (eq. 1) standing for the time until the
+vehicle's next report. A vehicle whose liveliness token vanishes is dropped at once; one
+that is alive but silent for stale_timeout is left out of planning until it reports again.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from smc.coverage import CoverageState
+from smc.messages import MissionStatus, TargetBeliefs, TrajectoryCommand, VehicleState
+from smc.planner import Planner
+from smc.runtime.bus import key_id
+from smc.runtime.service import Context, Service
+from smc.vehicles import VehicleState as PlanState
+
+MAX_SAMPLE_GAP = 0.5  # s: a longer silence is not counted as coverage where it was last seen
+COMMAND_RATE = 10.0  # Hz of the samples in a trajectory command
+
+
+class Coordinator(Service):
+    role = "coordinator"
+
+    def __init__(self, ctx: Context):
+        super().__init__(ctx)
+        m = ctx.mission
+        self.planner = Planner(m.basis, m.region, m.model, m.limits, m.horizon, m.dt)
+        self.planner.warm_up()
+        self.coverage = CoverageState(m.basis, m.region, m.mu)
+        self.layers = {i: float(z) for i, z in enumerate(m.altitudes)}
+        self.stale = m.scenario.coordinator.stale_timeout
+        self.live: set[int] = set()
+        self.latest: dict[int, VehicleState] = {}
+        self.beliefs: TargetBeliefs | None = None
+        self.replans = 0
+        self.seq = 0
+        self._pending: list[tuple[float, float, float]] = []  # (x, y, dt) coverage samples
+        self._every = max(1, int(round(1.0 / (COMMAND_RATE * m.dt))))
+        k = ctx.keys
+        ctx.bus.subscribe(k.state(), VehicleState, self.on_state)
+        ctx.bus.subscribe(k.targets(), TargetBeliefs, self.on_beliefs)
+        ctx.bus.watch_alive(k.alive("vehicle-sim"), self.on_alive)
+
+    def start(self) -> None:
+        m = self.ctx.mission
+        # first replan shortly after the vehicles' first reports, then every period
+        self.ctx.clock.every(m.replan_period, self.replan, first=0.1 * m.replan_period)
+
+    # -- inputs ----------------------------------------------------------------------------
+    def on_alive(self, key: str, alive: bool) -> None:
+        i = key_id(key, -1)
+        if i is None:
+            return
+        if alive and i not in self.live:
+            self.live.add(i)
+            self.ctx.log.info("vehicle %d joined: now %s", i, sorted(self.live))
+        elif not alive and i in self.live:
+            self.live.discard(i)
+            self.latest.pop(i, None)
+            self.ctx.log.info("vehicle %d left: dropped from the shared coverage, now %s", i,
+                              sorted(self.live))
+
+    def on_state(self, key: str, st: VehicleState) -> None:
+        i = st.vehicle
+        if key_id(key, -2) != i or i not in self.live:
+            return
+        prev = self.latest.get(i)
+        if prev is not None:
+            if st.t <= prev.t:
+                return  # stale or duplicate report
+            self._pending.append((prev.x, prev.y, min(st.t - prev.t, MAX_SAMPLE_GAP)))
+        self.latest[i] = st
+
+    def on_beliefs(self, key: str, beliefs: TargetBeliefs) -> None:
+        self.beliefs = beliefs
+
+    # -- replanning -------------------------------------------------------------------------
+    def replan(self) -> None:
+        now = self.ctx.clock.now()
+        if self._pending:
+            x, y, dt = np.array(self._pending).T
+            self.coverage.add_samples(x, y, dt)
+            self._pending.clear()
+        ids = [i for i in sorted(self.live)
+               if i in self.latest and now - self.latest[i].t <= self.stale
+               and self.latest[i].mode in ("waiting", "tracking", "loiter")]
+        if ids:
+            self._plan_and_command(ids, now)
+        self.ctx.bus.publish(self.ctx.keys.status(), MissionStatus(
+            t=now, phi=_finite_or_none(self.coverage.phi), live=sorted(self.live),
+            altitudes=[self._layer(i) for i in sorted(self.live)], replans=self.replans))
+
+    def _plan_and_command(self, ids: list[int], now: float) -> None:
+        sts = [self.latest[i] for i in ids]
+        lag = np.array([now - s.t for s in sts])
+        heading = np.array([s.heading for s in sts])
+        speed = np.array([s.speed for s in sts])
+        # dead-reckon each report to now: the plan starts from where the vehicles are
+        x = np.array([s.x for s in sts]) + speed * np.cos(heading) * lag
+        y = np.array([s.y for s in sts]) + speed * np.sin(heading) * lag
+        state = PlanState(x, y, heading, speed, np.array([s.turn_rate for s in sts]))
+        z = [self._layer(i) for i in ids]
+        plan = self.planner.plan(state, self.coverage, z, t0=now)
+        e = self._every
+        for j, i in enumerate(ids):
+            self.ctx.bus.publish(self.ctx.keys.command(i), TrajectoryCommand(
+                vehicle=i, seq=self.seq, issued=now, t=plan.t[::e].tolist(),
+                x=plan.x[::e, j].tolist(), y=plan.y[::e, j].tolist(),
+                heading=plan.heading[::e, j].tolist(), speed=plan.speed[::e, j].tolist(),
+                turn_rate=plan.turn_rate[::e, j].tolist(), z=z[j]))
+        self.seq += 1
+        self.replans += 1
+
+    def _layer(self, i: int) -> float:
+        if i not in self.layers:  # a vehicle the scenario did not list: reuse layers in turn
+            self.layers[i] = list(self.layers.values())[i % len(self.layers)]
+        return self.layers[i]
+
+
+def _finite_or_none(v: float) -> float | None:
+    return float(v) if np.isfinite(v) else None

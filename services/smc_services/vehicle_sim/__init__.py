@@ -1,0 +1,169 @@
+"""vehicle-sim: one simulated vehicle and its trajectory-tracking autopilot.
+
+    subscribes  smc/<m>/vehicle/<id>/command     TrajectoryCommand (eq. 33)
+    publishes   smc/<m>/vehicle/<id>/state       VehicleState, estimate, [vehicle_sim] state_rate
+                smc/<m>/sim/vehicle/<id>/truth   TruePose (sim-only: sensor and record)
+    parameters  [vehicle_sim]: gains, lag, limits, wind, noise, latency, command_timeout;
+                [vehicles]: start pose, altitude layer Z_d, v_max (return speed);
+                [mission] duration: the flight time T_f
+
+Modes, as PX4's failsafes: waiting (no command yet, holds its velocity), tracking, loiter
+(command stale for longer than command_timeout: holds where it is), rtl (T_f spent: returns
+to its start), landing, landed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from smc import autopilot as ap
+from smc.messages import TrajectoryCommand, TruePose, VehicleState
+from smc.runtime.service import Context, Service
+
+
+class VehicleSim(Service):
+    role = "vehicle-sim"
+
+    def __init__(self, ctx: Context):
+        super().__init__(ctx)
+        m = ctx.mission
+        i = ctx.ident
+        if not 0 <= i < m.n_vehicles:
+            raise ValueError(f"vehicle id {i} outside 0..{m.n_vehicles - 1} of the scenario")
+        self.spec = m.scenario.vehicle_sim
+        self.params = ap.params_vector(self.spec)
+        self.flight_time = m.scenario.mission.duration  # T_f
+        self.cruise = m.limits.v_max
+        self.rng = ctx.rng(self.role)
+        wind_dir = self.rng.uniform(-math.pi, math.pi)
+        self.wind = (self.spec.wind_speed * math.cos(wind_dir),
+                     self.spec.wind_speed * math.sin(wind_dir))
+        s = np.zeros(ap.STATE_SIZE)
+        h, v0 = m.start.heading[i], m.start.speed[i]
+        s[ap.X], s[ap.Y], s[ap.Z] = m.start.x[i], m.start.y[i], m.altitudes[i]
+        s[ap.VX] = v0 * math.cos(h) - self.wind[0]  # air velocity giving ground speed v0
+        s[ap.VY] = v0 * math.sin(h) - self.wind[1]
+        s[ap.HEADING] = h
+        self.state = s
+        self.home = (s[ap.X], s[ap.Y])
+        self.z_ref = m.altitudes[i]
+        self.t = 0.0
+        self.mode = "waiting"
+        self.hold = (s[ap.X], s[ap.Y])
+        self.pending: deque = deque()  # (activation time, reference arrays, z)
+        self.active = None
+        self.last_rx: float | None = None
+        self.rejected = 0
+        self._last_heading = h
+        self._empty = np.zeros(2)
+        ap.fly(s.copy(), 1, 0.01, 0.0, ap.HOLD_VELOCITY, *(self._empty,) * 7, 0.0, 0.0, 0.0,
+               0.0, 0.0, 0.0, np.zeros((1, 2)), self.params)  # load the kernel now
+        ctx.bus.subscribe(ctx.keys.command(i), TrajectoryCommand, self.on_command)
+
+    # -- interface -----------------------------------------------------------------------
+    def start(self) -> None:
+        self.t = self.ctx.clock.now()
+        self._publish()
+        self.ctx.clock.every(1.0 / self.spec.state_rate, self.tick)
+
+    def on_command(self, key: str, cmd: TrajectoryCommand) -> None:
+        if cmd.vehicle != self.ctx.ident:
+            self.rejected += 1
+            return
+        now = self.ctx.clock.now()
+        ref = ap.command_reference(cmd.t, cmd.x, cmd.y, cmd.heading, cmd.speed, cmd.turn_rate)
+        self.pending.append((now + self.spec.latency, ref, cmd.z))
+        self.last_rx = now
+
+    def tick(self) -> None:
+        t_end = self.ctx.clock.now()
+        while self.t < t_end - 1e-12:
+            nxt = self.pending[0][0] if self.pending else math.inf
+            seg_end = min(t_end, nxt) if nxt > self.t else self.t
+            if seg_end > self.t:
+                self._fly(self.t, seg_end)
+                self.t = seg_end
+            while self.pending and self.pending[0][0] <= self.t + 1e-12:
+                _, self.active, self.z_ref = self.pending.popleft()
+        self._publish()
+
+    # -- flight ----------------------------------------------------------------------------
+    def _fly(self, t0: float, t1: float) -> None:
+        spec = self.spec
+        mode = self._mode(t0)
+        if mode == "landed":
+            return
+        n = max(1, int(math.ceil((t1 - t0) / spec.physics_dt - 1e-9)))
+        dt = (t1 - t0) / n
+        noise = self.rng.standard_normal((n, 2))
+        z_ref = 0.0 if mode == "landing" else self.z_ref
+        if mode == "tracking":
+            ref = self.active
+            kmode, goal, speed = ap.TRACK, (0.0, 0.0), 0.0
+        else:
+            ref = (self._empty,) * 7
+            if mode in ("rtl", "landing"):
+                kmode, goal, speed = ap.GOTO, self.home, self.cruise
+            elif mode == "loiter":
+                kmode, goal, speed = ap.GOTO, self.hold, self.cruise
+            else:
+                kmode, goal, speed = ap.HOLD_VELOCITY, (0.0, 0.0), 0.0
+        ap.fly(self.state, n, dt, t0, kmode, *ref, goal[0], goal[1], speed, z_ref,
+               self.wind[0], self.wind[1], noise, self.params)
+        if mode == "landing" and self.state[ap.Z] <= 0.3:
+            self.state[ap.Z] = 0.0
+            self.state[ap.VX] = self.state[ap.VY] = self.state[ap.VZ] = 0.0
+            self.state[ap.AX] = self.state[ap.AY] = 0.0
+            self.mode = "landed"
+
+    def _mode(self, t: float) -> str:
+        """The flight mode at time t (a small state machine, PX4-like failsafes)."""
+        s = self.state
+        prev = self.mode
+        if prev == "landed":
+            return prev
+        if t >= self.flight_time - 1e-9:
+            near = math.hypot(s[ap.X] - self.home[0], s[ap.Y] - self.home[1]) < 2.0
+            mode = "landing" if prev == "landing" or near else "rtl"
+        else:
+            since = t - (self.last_rx if self.last_rx is not None else 0.0)
+            fresh = since <= self.spec.command_timeout
+            if self.active is not None and fresh and t <= self.active[0][-1]:
+                mode = "tracking"
+            elif self.active is None and fresh:
+                mode = "waiting"  # no command in effect yet: keep flying as we are
+            else:
+                mode = "loiter"
+        if mode == "loiter" and prev != "loiter":
+            self.hold = (s[ap.X], s[ap.Y])
+            self.ctx.log.info("vehicle %d: no fresh command, loitering at (%.1f, %.1f)",
+                              self.ctx.ident, *self.hold)
+        if mode == "rtl" and prev != "rtl":
+            self.ctx.log.info("vehicle %d: flight time spent, returning to start",
+                              self.ctx.ident)
+        self.mode = mode
+        return mode
+
+    def _publish(self) -> None:
+        s, spec, i, t = self.state.tolist(), self.spec, self.ctx.ident, float(self.t)
+        vgx = s[ap.VX] + self.wind[0] + s[ap.GX]
+        vgy = s[ap.VY] + self.wind[1] + s[ap.GY]
+        speed = math.hypot(vgx, vgy)
+        turn = (vgx * s[ap.AY] - vgy * s[ap.AX]) / speed**2 if speed > 0.5 else 0.0
+        if self.mode == "landed":
+            speed = turn = 0.0
+        heading = math.remainder(s[ap.HEADING], math.tau)
+        keys, bus = self.ctx.keys, self.ctx.bus
+        bus.publish(keys.truth(i), TruePose(vehicle=i, t=t, x=s[ap.X], y=s[ap.Y], z=s[ap.Z],
+                                            heading=heading, speed=speed, turn_rate=turn))
+        n = self.rng.standard_normal(5).tolist()
+        bus.publish(keys.state(i), VehicleState(
+            vehicle=i, t=t,
+            x=s[ap.X] + spec.noise_position * n[0], y=s[ap.Y] + spec.noise_position * n[1],
+            z=s[ap.Z] + spec.noise_position * n[2],
+            heading=math.remainder(heading + spec.noise_heading * n[3], math.tau),
+            speed=max(0.0, speed + spec.noise_velocity * n[4]), turn_rate=turn, vz=s[ap.VZ],
+            mode=self.mode))

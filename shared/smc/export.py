@@ -1,0 +1,204 @@
+"""From a mission's messages to the files people read: trajectory.csv (actual states),
+commands.csv (commanded trajectory), metric.csv, prior.npz and the figures.
+
+The same code serves `smc sim` (messages in memory), `smc run` and `smc export LOG.mcap`
+(messages read back from the MCAP log, which carries its scenario as an attachment).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import msgspec
+import numpy as np
+
+from smc import plots, records
+from smc import scenario as scenarios
+from smc.coverage import CoverageState
+from smc.messages import Message, MissionStatus, TrajectoryCommand, TruePose, VehicleState
+from smc.mission import Mission
+
+MAX_SAMPLE_GAP = 0.5  # s, as the coordinator: a longer gap is not coverage
+
+
+@dataclass
+class Tracks:
+    """Per-vehicle sample arrays of one kind of state (t, x, y, z, heading, speed, turn)."""
+
+    by_vehicle: dict[int, np.ndarray]  # vehicle -> (n, 7)
+
+    @property
+    def vehicles(self) -> list[int]:
+        return sorted(self.by_vehicle)
+
+
+def collect(messages: Iterable[tuple[float, str, object]]):
+    """Split a message stream into actual states, commands and statuses."""
+    truth: dict[int, list] = defaultdict(list)
+    estimate: dict[int, list] = defaultdict(list)
+    commands: dict[int, list[TrajectoryCommand]] = defaultdict(list)
+    status: list[MissionStatus] = []
+    for _, _, msg in messages:
+        if isinstance(msg, TruePose):
+            truth[msg.vehicle].append(_row(msg))
+        elif isinstance(msg, VehicleState):
+            estimate[msg.vehicle].append(_row(msg))
+        elif isinstance(msg, TrajectoryCommand):
+            commands[msg.vehicle].append(msg)
+        elif isinstance(msg, MissionStatus):
+            status.append(msg)
+    # actual states: the simulator's truth where there is one, else the estimates
+    actual = truth if truth else estimate
+    tracks = Tracks({v: _sorted(np.array(rows)) for v, rows in actual.items() if rows})
+    return tracks, commands, status
+
+
+def _row(m) -> tuple:
+    return (m.t, m.x, m.y, m.z, m.heading, m.speed, m.turn_rate)
+
+
+def _sorted(a: np.ndarray) -> np.ndarray:
+    a = a[np.argsort(a[:, 0], kind="stable")]
+    keep = np.concatenate([[True], np.diff(a[:, 0]) > 0])  # drop duplicate times
+    return a[keep]
+
+
+def commanded(tracks: Tracks, commands: dict[int, list[TrajectoryCommand]]) -> Tracks:
+    """The commanded state at each actual sample time: the newest command issued by then,
+    interpolated at t; samples where no command is in effect are left out."""
+    out = {}
+    for v, act in tracks.by_vehicle.items():
+        cmds = sorted(commands.get(v, []), key=lambda c: (c.issued, c.seq))
+        rows = []
+        issued = np.array([c.issued for c in cmds])
+        for t in act[:, 0]:
+            k = np.searchsorted(issued, t, side="right") - 1
+            if k < 0:
+                continue
+            c = cmds[k]
+            if not c.t[0] <= t <= c.t[-1]:
+                continue
+            heading = np.unwrap(c.heading)
+            rows.append((t, np.interp(t, c.t, c.x), np.interp(t, c.t, c.y), c.z,
+                         float(np.remainder(np.interp(t, c.t, heading) + np.pi, 2 * np.pi)
+                               - np.pi),
+                         np.interp(t, c.t, c.speed), np.interp(t, c.t, c.turn_rate)))
+        if rows:
+            out[v] = np.array(rows)
+    return Tracks(out)
+
+
+def metric(tracks: Tracks, mission: Mission) -> tuple[np.ndarray, np.ndarray]:
+    """phi(t) (eq. 2) of all vehicles together, from their actual samples: each sample
+    stands for the time to the vehicle's next one (at most MAX_SAMPLE_GAP), the last for
+    none."""
+    cov = CoverageState(mission.basis, mission.region, mission.mu)
+    samples = []
+    for a in tracks.by_vehicle.values():
+        dt = np.diff(a[:, 0], append=a[-1, 0])  # the last sample ends the record
+        samples.append(np.column_stack([a[:, 0], a[:, 1], a[:, 2], np.minimum(dt, MAX_SAMPLE_GAP)]))
+    if not samples:
+        return np.array([]), np.array([])
+    s = np.concatenate(samples)
+    s = s[np.argsort(s[:, 0], kind="stable")]
+    ts, starts = np.unique(s[:, 0], return_index=True)
+    ends = np.append(starts[1:], len(s))
+    t_out, phi = [], []
+    for t, a, b in zip(ts, starts, ends, strict=True):
+        chunk = s[a:b]
+        span = chunk[:, 3].max()
+        if span == 0:
+            continue
+        cov.add_samples(chunk[:, 1], chunk[:, 2], chunk[:, 3])
+        t_out.append(t + span)
+        phi.append(cov.phi)
+    return np.array(t_out), np.array(phi)
+
+
+def write_outputs(messages, mission: Mission, out: Path, title: str = "") -> dict:
+    """Write every file of a mission into `out`; returns a small summary."""
+    out.mkdir(parents=True, exist_ok=True)
+    tracks, commands, status = collect(messages)
+    cmd = commanded(tracks, commands)
+    _write_tracks(out / "trajectory.csv", tracks)
+    _write_tracks(out / "commands.csv", cmd)
+    t, phi = metric(tracks, mission)
+    records.write_metric(out / "metric.csv", t, phi)
+    records.write_prior(out / "prior.npz", mission.grid, mission.density)
+    paths = [(a[:, 1], a[:, 2]) for a in (tracks.by_vehicle[v] for v in tracks.vehicles)]
+    units = mission.scenario.region.units
+    plots.trajectory_figure(out / "trajectory.png", mission.grid, mission.density, paths,
+                            mission.zones, title=title, units=units, labels=tracks.vehicles)
+    plots.metric_figure(out / "metric.png", t, phi, title=title)
+    plots.tracking_figure(out / "tracking.png", tracks.by_vehicle, cmd.by_vehicle,
+                          title=title, units=units)
+    err = tracking_error(tracks, cmd)
+    return {"vehicles": tracks.vehicles, "phi": phi, "t": t, "tracking_error": err,
+            "replans": status[-1].replans if status else 0}
+
+
+def tracking_error(actual: Tracks, cmd: Tracks) -> dict[int, np.ndarray]:
+    """Horizontal distance between commanded and actual position at common sample times."""
+    err = {}
+    for v, c in cmd.by_vehicle.items():
+        a = actual.by_vehicle[v]
+        idx = np.searchsorted(a[:, 0], c[:, 0])
+        ok = (idx < len(a)) & (a[np.minimum(idx, len(a) - 1), 0] == c[:, 0])
+        aa = a[idx[ok]]
+        err[v] = np.column_stack([c[ok, 0], np.hypot(aa[:, 1] - c[ok, 1], aa[:, 2] - c[ok, 2])])
+    return err
+
+
+def _write_tracks(path: Path, tracks: Tracks) -> None:
+    """trajectory.csv layout: one row per vehicle per sample, sorted by time then vehicle."""
+    rows = [np.column_stack([a[:, 0], np.full(len(a), v), a[:, 1:]])
+            for v, a in tracks.by_vehicle.items()]
+    table = np.concatenate(rows) if rows else np.zeros((0, 8))
+    table = table[np.lexsort((table[:, 1], table[:, 0]))]
+    fmt = ["%.3f", "%d"] + ["%.6g"] * 6
+    np.savetxt(path, table, fmt=fmt, delimiter=",", header=records.TRAJECTORY_HEADER,
+               comments="")
+
+
+# -- MCAP --------------------------------------------------------------------------------
+def read_mcap(path) -> tuple[scenarios.Scenario, list[tuple[float, str, object]]]:
+    """The scenario and every message of an MCAP log, also of one cut short by a kill."""
+    from mcap.exceptions import McapError
+    from mcap.reader import NonSeekingReader
+
+    decoder = msgspec.json.Decoder(Message)
+    messages: list[tuple[float, str, object]] = []
+    scenario_text = None
+    with open(path, "rb") as f:
+        reader = NonSeekingReader(f)
+        try:
+            for att in reader.iter_attachments():
+                if att.name == "scenario.toml":
+                    scenario_text = att.data
+        except (McapError, EOFError, ValueError):
+            pass
+        f.seek(0)
+        reader = NonSeekingReader(f)
+        try:
+            for schema, channel, message in reader.iter_messages():
+                if schema is None or schema.name == "smc.AliveEvent":
+                    continue
+                try:
+                    msg = decoder.decode(message.data)
+                except msgspec.ValidationError:
+                    continue
+                messages.append((message.log_time / 1e9, channel.topic, msg))
+        except (McapError, EOFError, ValueError, msgspec.DecodeError):
+            pass  # a log cut short by a kill: keep every complete chunk before it
+    if scenario_text is None:
+        raise scenarios.ScenarioError(f"{path}: no scenario.toml attachment in this log")
+    return scenarios.loads(scenario_text, source=f"{path}:scenario.toml"), messages
+
+
+def export_mcap(path, out: Path) -> dict:
+    sc, messages = read_mcap(path)
+    mission = Mission.from_scenario(sc)
+    return write_outputs(messages, mission, out, title=f"{sc.name} (from {Path(path).name})")

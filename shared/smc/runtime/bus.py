@@ -1,0 +1,139 @@
+"""The interfaces services are written against: `Bus` (typed publish/subscribe and
+liveliness) and `Clock` (mission time and timers), plus key-expression matching.
+
+A service never sees bytes or Zenoh: it publishes Structs and its handlers receive decoded,
+validated Structs; a message that fails validation is counted and dropped by the bus.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from smc.messages import Codec
+
+Handler = Callable[[str, Any], None]  # (key, message)
+AliveHandler = Callable[[str, bool], None]  # (key, alive)
+
+
+class Bus(ABC):
+    """Typed publish/subscribe with liveliness (presence) tokens."""
+
+    codec: Codec
+
+    @abstractmethod
+    def publish(self, key: str, msg) -> None:
+        """Publish a message Struct on a concrete key."""
+
+    @abstractmethod
+    def subscribe(self, keyexpr: str, kind: type, handler: Handler) -> None:
+        """Call handler(key, msg) for every valid message of `kind` on keys matching keyexpr."""
+
+    @abstractmethod
+    def declare_alive(self, key: str) -> None:
+        """Declare this node present under `key` until it closes (or dies)."""
+
+    @abstractmethod
+    def watch_alive(self, keyexpr: str, handler: AliveHandler) -> None:
+        """Call handler(key, True/False) as tokens matching keyexpr appear and vanish,
+        including those already present."""
+
+
+class Timer:
+    """A periodic or one-shot timer; cancel() stops it."""
+
+    def __init__(self) -> None:
+        self.cancelled = False
+
+    def cancel(self) -> None:
+        self.cancelled = True
+
+
+class Clock(ABC):
+    """Mission time in seconds, and timers in mission seconds."""
+
+    @abstractmethod
+    def now(self) -> float: ...
+
+    @abstractmethod
+    def every(self, period: float, callback: Callable[[], None], *, first: float | None = None,
+              ) -> Timer:
+        """Call callback every `period` mission seconds, first at mission time `first`
+        (default: now + period)."""
+
+    @abstractmethod
+    def call_at(self, t: float, callback: Callable[[], None]) -> Timer:
+        """Call callback once at mission time t (at once if t has passed)."""
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key expressions of one mission (DESIGN.md), so several missions can share a network."""
+
+    mission: str
+
+    def __post_init__(self) -> None:
+        if not self.mission or any(c in self.mission for c in "/*$#?"):
+            raise ValueError(f"mission name {self.mission!r}: expected a plain word")
+
+    def _k(self, *parts) -> str:
+        return "/".join(("smc", self.mission, *map(str, parts)))
+
+    def state(self, vehicle="*") -> str:
+        return self._k("vehicle", vehicle, "state")
+
+    def command(self, vehicle="*") -> str:
+        return self._k("vehicle", vehicle, "command")
+
+    def truth(self, vehicle="*") -> str:
+        return self._k("sim", "vehicle", vehicle, "truth")
+
+    def look(self, vehicle="*") -> str:
+        return self._k("sensor", vehicle, "look")
+
+    def targets(self) -> str:
+        return self._k("fusion", "targets")
+
+    def status(self) -> str:
+        return self._k("coordinator", "status")
+
+    def start(self) -> str:
+        return self._k("mission", "start")
+
+    def alive(self, role="*", ident="*") -> str:
+        return self._k("alive", role, ident)
+
+    def alive_all(self) -> str:
+        return self._k("alive", "**")
+
+    def everything(self) -> str:
+        return self._k("**")
+
+
+def key_matches(keyexpr: str, key: str) -> bool:
+    """Does a concrete key match a key expression ('*' one chunk, '**' any number)?"""
+    return _match(keyexpr.split("/"), key.split("/"))
+
+
+def _match(pat: list[str], key: list[str]) -> bool:
+    if not pat:
+        return not key
+    head = pat[0]
+    if head == "**":
+        return any(_match(pat[1:], key[i:]) for i in range(len(key) + 1))
+    if not key:
+        return False
+    if head == "*" or head == key[0]:
+        return _match(pat[1:], key[1:])
+    return False
+
+
+def key_id(key: str, position: int) -> int | None:
+    """The integer chunk of a key at a position (e.g. the vehicle id), or None."""
+    parts = key.split("/")
+    try:
+        return int(parts[position])
+    except (IndexError, ValueError):
+        return None

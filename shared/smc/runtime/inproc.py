@@ -1,0 +1,168 @@
+"""In-process transport: a seeded discrete-event simulation that runs every service's real
+code in one process, with configurable message delay, jitter and loss.
+
+Events (timer firings, message deliveries) are ordered by (mission time, sequence number),
+so a run is a pure function of its seed: a failing seed is a bug report anyone can replay.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from collections.abc import Callable
+
+import numpy as np
+
+from smc.messages import Codec
+from smc.runtime.bus import AliveHandler, Bus, Clock, Handler, Timer, key_matches
+
+
+class Simulation:
+    """The event queue, the simulated network, and the mission clock shared by all nodes."""
+
+    def __init__(self, seed: int = 0, *, delay: float = 0.0, jitter: float = 0.0,
+                 loss: float = 0.0):
+        if delay < 0 or jitter < 0 or not 0 <= loss < 1:
+            raise ValueError("delay, jitter >= 0 and 0 <= loss < 1 expected")
+        self.t = 0.0
+        self.delay, self.jitter, self.loss = delay, jitter, loss
+        self._rng = np.random.default_rng([seed, 0x5e7])
+        self._heap: list = []
+        self._seq = itertools.count()
+        self._subs: list[tuple[str, type, Handler, InProcBus]] = []
+        self._route_cache: dict[str, list] = {}
+        self._alive: dict[str, InProcBus] = {}
+        self._watchers: list[tuple[str, AliveHandler, InProcBus]] = []
+        self.delivered = 0
+        self.dropped = 0
+
+    # -- nodes -------------------------------------------------------------------------
+    def node(self) -> tuple[InProcBus, SimClock]:
+        """A bus and a clock for one service."""
+        return InProcBus(self), SimClock(self)
+
+    # -- scheduling --------------------------------------------------------------------
+    def schedule(self, t: float, fn: Callable, *args) -> None:
+        heapq.heappush(self._heap, (max(t, self.t), next(self._seq), fn, args))
+
+    def run_until(self, t_end: float) -> None:
+        """Process every event up to and including mission time t_end."""
+        heap = self._heap
+        while heap and heap[0][0] <= t_end:
+            t, _, fn, args = heapq.heappop(heap)
+            self.t = t
+            fn(*args)
+        self.t = max(self.t, t_end)
+
+    # -- network -----------------------------------------------------------------------
+    def _publish(self, key: str, data: bytes) -> None:
+        routes = self._route_cache.get(key)
+        if routes is None:
+            routes = [s for s in self._subs if key_matches(s[0], key)]
+            self._route_cache[key] = routes
+        for _, kind, handler, bus in routes:
+            if self.loss and self._rng.random() < self.loss:
+                self.dropped += 1
+                continue
+            d = self.delay + (self._rng.uniform(0, self.jitter) if self.jitter else 0.0)
+            self.schedule(self.t + d, self._deliver, bus, key, data, kind, handler)
+
+    def _deliver(self, bus: InProcBus, key: str, data: bytes, kind: type, handler) -> None:
+        if bus.closed:
+            return
+        msg = bus.codec.decode(data, kind, where=key)
+        if msg is not None:
+            self.delivered += 1
+            handler(key, msg)
+
+    def _subscribe(self, entry) -> None:
+        self._subs.append(entry)
+        self._route_cache.clear()
+
+    def _set_alive(self, key: str, bus: InProcBus, alive: bool) -> None:
+        if alive:
+            self._alive[key] = bus
+        else:
+            self._alive.pop(key, None)
+        for pattern, handler, watcher in self._watchers:
+            if key_matches(pattern, key):
+                self.schedule(self.t + self.delay, self._notify, watcher, handler, key, alive)
+
+    def _notify(self, watcher: InProcBus, handler, key: str, alive: bool) -> None:
+        if not watcher.closed:
+            handler(key, alive)
+
+    def _close(self, bus: InProcBus) -> None:
+        self._subs = [s for s in self._subs if s[3] is not bus]
+        self._route_cache.clear()
+        self._watchers = [w for w in self._watchers if w[2] is not bus]
+        for key in [k for k, b in self._alive.items() if b is bus]:
+            self._set_alive(key, bus, False)
+
+
+class InProcBus(Bus):
+    """One node's view of the simulated network; close() is a crash or a clean exit."""
+
+    def __init__(self, sim: Simulation):
+        self.sim = sim
+        self.codec = Codec()
+        self.closed = False
+
+    def publish(self, key: str, msg) -> None:
+        if not self.closed:
+            self.sim._publish(key, self.codec.encode(msg))
+
+    def publish_raw(self, key: str, data: bytes) -> None:
+        """Put arbitrary bytes on the network (for tests of bad input)."""
+        self.sim._publish(key, data)
+
+    def subscribe(self, keyexpr: str, kind: type, handler: Handler) -> None:
+        self.sim._subscribe((keyexpr, kind, handler, self))
+
+    def declare_alive(self, key: str) -> None:
+        self.sim._set_alive(key, self, True)
+
+    def watch_alive(self, keyexpr: str, handler: AliveHandler) -> None:
+        self.sim._watchers.append((keyexpr, handler, self))
+        for key in sorted(self.sim._alive):
+            if key_matches(keyexpr, key):
+                self.sim.schedule(self.sim.t, self.sim._notify, self, handler, key, True)
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self.sim._close(self)
+
+
+class SimClock(Clock):
+    def __init__(self, sim: Simulation):
+        self.sim = sim
+        self.closed = False
+
+    def close(self) -> None:
+        """Stop every timer of this node (it crashed or exited)."""
+        self.closed = True
+
+    def now(self) -> float:
+        return self.sim.t
+
+    def every(self, period: float, callback, *, first: float | None = None) -> Timer:
+        if not period > 0:
+            raise ValueError("timer period must be positive")
+        timer = Timer()
+        start = self.sim.t + period if first is None else first
+
+        def fire(k: int) -> None:
+            if timer.cancelled or self.closed:
+                return
+            callback()
+            # times as start + k * period: no accumulated rounding drift
+            self.sim.schedule(start + (k + 1) * period, fire, k + 1)
+
+        self.sim.schedule(start, fire, 0)
+        return timer
+
+    def call_at(self, t: float, callback) -> Timer:
+        timer = Timer()
+        self.sim.schedule(t, lambda: None if timer.cancelled or self.closed else callback())
+        return timer

@@ -1,0 +1,120 @@
+"""Run one service as its own process over Zenoh (`smc service NAME ...`).
+
+Lifecycle, as Zenoh's examples: config from arguments, a session in a `with` block,
+declarations (subscribers, then the liveliness token), a wait for the launcher's go
+(MissionStart, also fetched by query for a late joiner), the event loop, an explicit close.
+SIGTERM and SIGINT stop it cleanly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+
+from smc import scenario as scenarios
+from smc.messages import Codec, MissionStart
+from smc.mission import Mission
+from smc.runtime.bus import Keys
+from smc.runtime.service import Context
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", required=True, help="scenario file or shipped name")
+    p.add_argument("--zenoh", required=True, help="Zenoh config file (JSON5)")
+    p.add_argument("--id", type=int, default=0, help="vehicle id (vehicle-sim, atr-sensor)")
+    p.add_argument("--mission", default="default", help="mission name: the key namespace")
+    p.add_argument("--log", help="recorder: MCAP file to write")
+
+
+def main(role: str, argv: list[str] | None = None) -> int:
+    """Entry point of a service's own console script."""
+    p = argparse.ArgumentParser(prog=f"smc-{role}", description=f"the {role} service")
+    add_arguments(p)
+    return run(role, p.parse_args(argv))
+
+
+def run(role: str, args) -> int:
+    from smc_services import registry
+
+    from smc.runtime import zenoh_bus as zb
+
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+                        format=f"%(asctime)s {role}[{args.id}] %(levelname)s %(message)s")
+    log = logging.getLogger(f"smc.{role}.{args.id}")
+    services = registry()
+    if role not in services:
+        log.error("unknown service %r; expected one of %s", role, ", ".join(services))
+        return 2
+    try:
+        mission = Mission.from_scenario(scenarios.load(args.scenario))
+        keys = Keys(args.mission)
+        cfg = zb.load_config(args.zenoh)
+    except (scenarios.ScenarioError, ValueError, FileNotFoundError) as e:
+        log.error("%s", e)
+        return 2
+
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        session = zb.open_session(cfg)
+    except Exception as e:  # zenoh.ZError: endpoint down, bad credentials
+        log.error("cannot open a Zenoh session: %s", e)
+        return 3
+    with session:
+        loop = zb.EventLoop()
+        clock = zb.WallClock(loop)
+        bus = zb.ZenohBus(session, loop)
+        options = {"path": args.log} if args.log else {}
+        try:
+            service = services[role](Context(bus, clock, keys, mission, ident=args.id,
+                                             options=options, log=log))
+        except ValueError as e:
+            log.error("%s", e)
+            bus.close()
+            return 2
+        started = threading.Event()
+
+        def on_start(_key: str, ms: MissionStart) -> None:
+            if started.is_set() or ms.mission != args.mission:
+                return
+            started.set()
+            clock.start(ms.wall_start, ms.speed)
+            loop.call_at_wall(ms.wall_start, service.start)
+            log.info("mission %s starts (speed x%g)", ms.mission, ms.speed)
+
+        bus.subscribe(keys.start(), MissionStart, on_start)
+        bus.declare_alive(keys.alive(role, args.id))
+        _query_start(session, keys, loop, on_start)
+        log.info("ready: %s %d on mission %s", role, args.id, args.mission)
+        loop.run(stop)
+        try:
+            service.stop()
+        finally:
+            bus.close()
+    log.info("stopped")
+    return 0
+
+
+def _query_start(session, keys: Keys, loop, on_start) -> None:
+    """A late joiner asks the launcher's queryable for the mission start."""
+    codec = Codec()
+
+    def on_reply(reply) -> None:
+        try:
+            data = reply.ok.payload.to_bytes()
+        except Exception:
+            return
+        ms = codec.decode(data, MissionStart)
+        if ms is not None:
+            loop.post(on_start, keys.start(), ms)
+
+    try:
+        session.get(keys.start(), on_reply, timeout=2.0)
+    except Exception:
+        pass
+    time.sleep(0)  # replies arrive on Zenoh's threads

@@ -1,0 +1,233 @@
+"""The Zenoh transport: the only module (with the node runner, router and launcher that
+open sessions) that imports zenoh. A `ZenohBus` over one session, an `EventLoop` that runs
+all of a service's events on one thread (Zenoh callbacks only enqueue), and a `WallClock`
+sped up by a factor shared by every service of the mission.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import json
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import zenoh
+
+from smc.messages import ENCODING, Codec
+from smc.runtime.bus import AliveHandler, Bus, Clock, Handler, Timer
+
+log = logging.getLogger(__name__)
+
+
+# -- configuration ----------------------------------------------------------------------
+def base_config(mode: str) -> dict:
+    """Settings every session of ours uses: no multicast scouting (nothing leaves the
+    machine unasked), no scouting delay, short lease so a frozen node is noticed."""
+    return {
+        "mode": mode,
+        "scouting": {"multicast": {"enabled": False}, "delay": 0},
+        "transport": {"link": {"tx": {"lease": 2000}}},
+    }
+
+
+def client_config(endpoint: str, **extra) -> dict:
+    cfg = base_config("client")
+    cfg["connect"] = {"endpoints": [endpoint]}
+    return _merge(cfg, extra)
+
+
+def router_config(endpoint: str, **extra) -> dict:
+    cfg = base_config("router")
+    cfg["listen"] = {"endpoints": [endpoint]}
+    return _merge(cfg, extra)
+
+
+def _merge(a: dict, b: dict) -> dict:
+    for k, v in b.items():
+        a[k] = _merge(a.get(k, {}), v) if isinstance(v, dict) and isinstance(a.get(k), dict) \
+            else v
+    return a
+
+
+def write_config(path: Path, cfg: dict) -> Path:
+    path.write_text(json.dumps(cfg, indent=2) + "\n")
+    return path
+
+
+def load_config(path) -> zenoh.Config:
+    """A Zenoh config from a JSON5 file (a clear error if it is missing or malformed)."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: no such Zenoh config file")
+    try:
+        return zenoh.Config.from_file(str(p))
+    except zenoh.ZError as e:
+        raise ValueError(f"{p}: not a valid Zenoh config: {e}") from None
+
+
+def open_session(cfg) -> zenoh.Session:
+    zenoh.init_log_from_env_or("error")
+    if isinstance(cfg, dict):
+        cfg = zenoh.Config.from_json5(json.dumps(cfg))
+    return zenoh.open(cfg)
+
+
+# -- event loop and clock -----------------------------------------------------------------
+class EventLoop:
+    """Runs posted callbacks and due timers on the calling thread, until stopped."""
+
+    def __init__(self) -> None:
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._timers: list = []
+        self._seq = itertools.count()
+        self._lock = threading.Lock()
+        self.errors = 0
+
+    def post(self, fn: Callable, *args) -> None:
+        """Thread-safe: run fn(*args) on the loop."""
+        self._q.put((fn, args))
+
+    def call_at_wall(self, wall: float, fn: Callable) -> None:
+        with self._lock:
+            heapq.heappush(self._timers, (wall, next(self._seq), fn))
+        self._q.put(None)  # wake the loop
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            with self._lock:
+                due = self._timers[0][0] if self._timers else None
+            now = time.time()
+            if due is not None and due <= now:
+                with self._lock:
+                    _, _, fn = heapq.heappop(self._timers)
+                self._call(fn, ())
+                continue
+            timeout = 0.1 if due is None else min(0.1, due - now)
+            try:
+                item = self._q.get(timeout=max(timeout, 0.0))
+            except queue.Empty:
+                continue
+            if item is not None:
+                self._call(*item)
+
+    def _call(self, fn, args) -> None:
+        try:
+            fn(*args)
+        except Exception:  # a bug in a handler must not take the service down
+            self.errors += 1
+            log.exception("error in an event handler (service keeps running)")
+
+
+class WallClock(Clock):
+    """Mission time = (wall time - wall_start) * speed, once the mission has started."""
+
+    def __init__(self, loop: EventLoop):
+        self.loop = loop
+        self.wall_start: float | None = None
+        self.speed = 1.0
+
+    def start(self, wall_start: float, speed: float) -> None:
+        self.wall_start, self.speed = wall_start, speed
+
+    @property
+    def started(self) -> bool:
+        return self.wall_start is not None
+
+    def now(self) -> float:
+        if self.wall_start is None:
+            return 0.0
+        return max(0.0, (time.time() - self.wall_start) * self.speed)
+
+    def wall_of(self, t: float) -> float:
+        return self.wall_start + t / self.speed
+
+    def every(self, period: float, callback, *, first: float | None = None) -> Timer:
+        if not period > 0:
+            raise ValueError("timer period must be positive")
+        timer = Timer()
+        t0 = self.now() + period if first is None else first
+
+        def fire(k: int) -> None:
+            if timer.cancelled:
+                return
+            callback()
+            # skip ticks missed under overload instead of bursting to catch up
+            k_next = max(k + 1, int((self.now() - t0) // period) + 1)
+            self.loop.call_at_wall(self.wall_of(t0 + k_next * period), lambda: fire(k_next))
+
+        self.loop.call_at_wall(self.wall_of(t0), lambda: fire(0))
+        return timer
+
+    def call_at(self, t: float, callback) -> Timer:
+        timer = Timer()
+        self.loop.call_at_wall(self.wall_of(t),
+                               lambda: None if timer.cancelled else callback())
+        return timer
+
+
+# -- bus ------------------------------------------------------------------------------------
+class ZenohBus(Bus):
+    """Typed pub/sub and liveliness over one Zenoh session; handlers run on the loop."""
+
+    def __init__(self, session: zenoh.Session, loop: EventLoop):
+        self.session = session
+        self.loop = loop
+        self.codec = Codec()
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._declared: list = []
+
+    def publish(self, key: str, msg) -> None:
+        self.publish_raw(key, self.codec.encode(msg))
+
+    def publish_raw(self, key: str, data: bytes) -> None:
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self._pubs[key] = self.session.declare_publisher(
+                key, encoding=zenoh.Encoding(ENCODING),
+                congestion_control=zenoh.CongestionControl.BLOCK)
+        pub.put(data)
+
+    def subscribe(self, keyexpr: str, kind: type | None, handler: Handler) -> None:
+        post, deliver = self.loop.post, self._deliver
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            post(deliver, str(sample.key_expr), sample.payload.to_bytes(), kind, handler)
+
+        self._declared.append(self.session.declare_subscriber(keyexpr, on_sample))
+
+    def _deliver(self, key: str, data: bytes, kind, handler: Handler) -> None:
+        msg = self.codec.decode(data, kind, where=key)
+        if msg is not None:
+            handler(key, msg)
+
+    def declare_alive(self, key: str) -> None:
+        self._declared.append(self.session.liveliness().declare_token(key))
+
+    def watch_alive(self, keyexpr: str, handler: AliveHandler) -> None:
+        post = self.loop.post
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            post(handler, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        self._declared.append(self.session.liveliness().declare_subscriber(
+            keyexpr, on_sample, history=True))
+
+    def close(self) -> None:
+        """Undeclare everything (a callback subscriber left declared hangs the exit)."""
+        for obj in reversed(self._declared):
+            try:
+                obj.undeclare()
+            except zenoh.ZError:
+                pass
+        self._declared.clear()
+        for pub in self._pubs.values():
+            try:
+                pub.undeclare()
+            except zenoh.ZError:
+                pass
+        self._pubs.clear()
