@@ -136,102 +136,160 @@ def wait_port(port: int, proc: Proc, timeout: float = 15.0) -> None:
     raise LaunchError(f"the Zenoh router did not listen on port {port} within {timeout} s")
 
 
+class Mission:
+    """One mission's processes over Zenoh, step by step (tests drive it the same way):
+    router, session, services, wait until alive, start, fly, stop. A `with` block
+    stops every process it started, also when something fails."""
+
+    def __init__(self, sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None,
+                 speed: float = 1.0, duration: float | None = None, seed: int | None = None,
+                 mission: str = "default", env: dict | None = None):
+        out.mkdir(parents=True, exist_ok=True)
+        eff = effective(sc, vehicles=vehicles, seed=seed)
+        scenario_path = out / "scenario.toml"
+        scenario_path.write_bytes(scenarios.dumps(eff))
+        self.scenario = eff
+        self.launch = Launch(out, scenario_path, mission, eff.vehicles.count, speed,
+                             duration if duration is not None else eff.mission.duration)
+        if env:
+            self.launch.env.update(env)
+        self.keys = Keys(mission)
+        self.codec = Codec()
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.launch.router_config = zb.write_config(out / "zenoh-router.json5",
+                                                    zb.router_config(self.endpoint))
+        self.launch.client_config = zb.write_config(out / "zenoh-client.json5",
+                                                    zb.client_config(self.endpoint))
+        self.session = None
+        self.alive: set[str] = set()
+        self.status: list[MissionStatus] = []
+        self.wall_start: float | None = None
+        self._lock = threading.Lock()
+        self._decl: list = []
+        self._start_msg: bytes | None = None
+
+    def __enter__(self) -> Mission:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- steps -------------------------------------------------------------------------------
+    def start_router(self) -> None:
+        router = self.launch.spawn("router", ["-m", "smc.runtime.router", "--config",
+                                              str(self.launch.router_config)])
+        wait_port(int(self.endpoint.rsplit(":", 1)[1]), router)
+
+    def open_session(self) -> None:
+        self.session = zb.open_session(zb.load_config(self.launch.client_config))
+        keys, s = self.keys, self.session
+        self._decl += [
+            s.liveliness().declare_subscriber(keys.alive_all(), self._on_alive, history=True),
+            s.declare_subscriber(keys.status(), self._on_status),
+            s.declare_queryable(keys.start(), self._on_query),
+        ]
+
+    def start_services(self) -> None:
+        for role, ident in self.launch.expected():
+            self.launch.spawn_service(role, ident)
+
+    def wait_alive(self, want: set[str] | None = None, timeout: float = READY_TIMEOUT,
+                   stop_event: threading.Event | None = None) -> bool:
+        """Until every expected service holds its liveliness token; False if stopped."""
+        want = want or {self.keys.alive(r, i) for r, i in self.launch.expected()}
+        deadline = time.monotonic() + timeout
+        while True:
+            with self._lock:
+                missing = want - self.alive
+            if not missing:
+                return True
+            _check(self.launch)
+            if stop_event is not None and stop_event.is_set():
+                return False
+            if time.monotonic() > deadline:
+                raise LaunchError(f"services not alive after {timeout:.0f} s: "
+                                  f"{sorted(missing)}")
+            time.sleep(0.05)
+
+    def start_mission(self) -> None:
+        """Announce mission time 0, START_LEAD seconds from now, to every service."""
+        self.wall_start = time.time() + START_LEAD
+        msg = MissionStart(mission=self.launch.mission, wall_start=self.wall_start,
+                           speed=self.launch.speed, duration=self.launch.duration)
+        self._start_msg = self.codec.encode(msg)
+        self.session.put(self.keys.start(), self._start_msg,
+                         encoding=zb.zenoh.Encoding(zb.ENCODING))
+
+    def mission_time(self) -> float:
+        if self.wall_start is None:
+            return 0.0
+        return max(0.0, (time.time() - self.wall_start) * self.launch.speed)
+
+    def fly_until(self, t: float, progress=None, stop_event: threading.Event | None = None,
+                  check: bool = True) -> bool:
+        """Wait until mission time t (False if stopped first), watching the services."""
+        stop_event = stop_event or threading.Event()
+        end_wall = self.wall_start + t / self.launch.speed
+        while not stop_event.is_set():
+            if check:
+                _check(self.launch)
+            if progress is not None:
+                progress(self.mission_time(), self.status[-1] if self.status else None)
+            if time.time() >= end_wall:
+                return True
+            stop_event.wait(min(0.1, max(0.0, end_wall - time.time())))
+        return False
+
+    def close(self) -> None:
+        for d in self._decl:
+            try:
+                d.undeclare()
+            except Exception:
+                pass
+        self._decl.clear()
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+        self.launch.stop_all()
+
+    # -- callbacks (Zenoh threads) -----------------------------------------------------------
+    def _on_alive(self, sample) -> None:
+        key = str(sample.key_expr)
+        with self._lock:
+            if sample.kind == zb.zenoh.SampleKind.PUT:
+                self.alive.add(key)
+            else:
+                self.alive.discard(key)
+
+    def _on_status(self, sample) -> None:
+        msg = self.codec.decode(sample.payload.to_bytes(), MissionStatus)
+        if msg is not None:
+            self.status.append(msg)
+
+    def _on_query(self, query) -> None:
+        if self._start_msg is not None:
+            query.reply(self.keys.start(), self._start_msg,
+                        encoding=zb.zenoh.Encoding(zb.ENCODING))
+
+
 def run(sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None, speed: float = 1.0,
         duration: float | None = None, seed: int | None = None, mission: str = "default",
         progress=None, stop_event: threading.Event | None = None) -> Launch:
-    """Run a mission over Zenoh; returns when it is over (or stop_event is set).
+    """Run a whole mission over Zenoh; returns when it is over (or stop_event is set).
 
-    progress(t, status) is called as mission status arrives. Raises LaunchError if a
-    service dies unexpectedly (after stopping the rest).
+    progress(t, status) is called as the mission goes. Raises LaunchError if a service
+    dies unexpectedly (after stopping the rest).
     """
-    out.mkdir(parents=True, exist_ok=True)
-    eff = effective(sc, vehicles=vehicles, seed=seed)
-    scenario_path = out / "scenario.toml"
-    scenario_path.write_bytes(scenarios.dumps(eff))
-    launch = Launch(out, scenario_path, mission, eff.vehicles.count, speed,
-                    duration if duration is not None else eff.mission.duration)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    launch.router_config = zb.write_config(out / "zenoh-router.json5",
-                                           zb.router_config(endpoint))
-    launch.client_config = zb.write_config(out / "zenoh-client.json5",
-                                           zb.client_config(endpoint))
     stop_event = stop_event or threading.Event()
-    try:
-        router = launch.spawn("router", ["-m", "smc.runtime.router", "--config",
-                                         str(launch.router_config)])
-        wait_port(int(endpoint.rsplit(":", 1)[1]), router)
-        _fly(launch, progress, stop_event)
-    finally:
-        launch.stop_all()
-    return launch
-
-
-def _fly(launch: Launch, progress, stop_event: threading.Event) -> None:
-    keys = Keys(launch.mission)
-    codec = Codec()
-    alive: set[str] = set()
-    lock = threading.Lock()
-    status: list[MissionStatus] = []
-
-    def on_alive(sample) -> None:
-        key = str(sample.key_expr)
-        with lock:
-            if sample.kind == zb.zenoh.SampleKind.PUT:
-                alive.add(key)
-            else:
-                alive.discard(key)
-
-    def on_status(sample) -> None:
-        msg = codec.decode(sample.payload.to_bytes(), MissionStatus)
-        if msg is not None:
-            status.append(msg)
-
-    with zb.open_session(zb.load_config(launch.client_config)) as session:
-        subs = [session.liveliness().declare_subscriber(keys.alive_all(), on_alive,
-                                                        history=True),
-                session.declare_subscriber(keys.status(), on_status)]
-        start_msg: list[bytes] = []
-
-        def on_query(query) -> None:
-            if start_msg:
-                query.reply(keys.start(), start_msg[0], encoding=zb.zenoh.Encoding(zb.ENCODING))
-
-        subs.append(session.declare_queryable(keys.start(), on_query))
-        try:
-            for role, ident in launch.expected():
-                launch.spawn_service(role, ident)
-            want = {keys.alive(r, i) for r, i in launch.expected()}
-            deadline = time.monotonic() + READY_TIMEOUT
-            while True:
-                with lock:
-                    missing = want - alive
-                if not missing:
-                    break
-                _check(launch)
-                if stop_event.is_set():
-                    return
-                if time.monotonic() > deadline:
-                    raise LaunchError("services not alive after "
-                                      f"{READY_TIMEOUT:.0f} s: {sorted(missing)}")
-                time.sleep(0.05)
-            wall_start = time.time() + START_LEAD
-            msg = MissionStart(mission=launch.mission, wall_start=wall_start,
-                               speed=launch.speed, duration=launch.duration)
-            start_msg.append(codec.encode(msg))
-            session.put(keys.start(), start_msg[0], encoding=zb.zenoh.Encoding(zb.ENCODING))
-            end_wall = wall_start + launch.duration / launch.speed
-            while not stop_event.is_set():
-                now = time.time()
-                _check(launch)
-                if progress is not None:
-                    progress(max(0.0, (now - wall_start) * launch.speed),
-                             status[-1] if status else None)
-                if now >= end_wall:
-                    break
-                stop_event.wait(0.1)
-        finally:
-            for s in subs:
-                s.undeclare()
+    with Mission(sc, out, vehicles=vehicles, speed=speed, duration=duration, seed=seed,
+                 mission=mission) as m:
+        m.start_router()
+        m.open_session()
+        m.start_services()
+        if m.wait_alive(stop_event=stop_event):
+            m.start_mission()
+            m.fly_until(m.launch.duration, progress, stop_event)
+    return m.launch
 
 
 def _check(launch: Launch) -> None:

@@ -1,0 +1,141 @@
+"""Pub/sub integration over Zenoh: real processes (router + every service) on loopback,
+explicit endpoints on free ports, multicast scouting off. Every process a test starts is
+stopped by the fixture, also when the test fails."""
+
+import math
+import os
+import signal
+
+import msgspec
+import numpy as np
+import pytest
+
+from smc import scenario
+from smc.export import commanded, collect, read_mcap, tracking_error
+from smc.messages import (
+    Look,
+    MissionStatus,
+    TargetBeliefs,
+    TrajectoryCommand,
+    TruePose,
+    VehicleState,
+)
+from smc.runtime import launcher
+
+SPEED = 20.0
+# Tracking bound: a fifth of the camera footprint radius (R = 25 ft). Far below R, the
+# footprint the vehicle actually sweeps is the one the planner meant; the autopilot's
+# 0.25 s lag, 1 ft/s gusts and 0.5 ft estimate noise give a median near 0.6 ft.
+TRACKING_P99 = 5.0
+
+
+@pytest.fixture
+def mission(tmp_path, request):
+    duration = getattr(request, "param", 120.0)
+    m = launcher.Mission(scenario.load("bimodal"), tmp_path, vehicles=2, speed=SPEED,
+                         duration=duration, mission="itest")
+    try:
+        m.start_router()
+        m.open_session()
+        m.start_services()
+        m.wait_alive(timeout=90)
+        yield m
+    finally:
+        m.close()
+        still = [p.name for p in m.launch.procs.values() if p.popen.poll() is None]
+        assert not still, f"processes left running: {still}"
+
+
+def kinds(messages):
+    return {type(msg).__name__ for _, _, msg in messages}
+
+
+def test_two_vehicles_fly_their_commands(mission):
+    mission.start_mission()
+    mission.fly_until(120.0)
+    mission.close()
+    assert all(p.popen.returncode == 0 for p in mission.launch.procs.values()), \
+        {p.name: p.popen.returncode for p in mission.launch.procs.values()}
+    sc, messages = read_mcap(mission.launch.mcap)
+    # the log holds all of it
+    assert {"VehicleState", "TruePose", "TrajectoryCommand", "Look", "TargetBeliefs",
+            "MissionStatus", "MissionStart"} <= kinds(messages)
+    tracks, commands, status = collect(messages)
+    assert sorted(tracks.by_vehicle) == [0, 1]
+    for v in (0, 1):
+        t = tracks.by_vehicle[v][:, 0]
+        assert t[-1] > 110.0 and np.diff(t).max() < 1.0  # a state every 0.1 s, no gaps
+        issued = [c.issued for c in commands[v]]
+        assert len(issued) > 100 and max(np.diff(issued)) < 2.0  # commanded every second
+    # they fly them
+    err = tracking_error(tracks, commanded(tracks, commands))
+    for v in (0, 1):
+        e = err[v][err[v][:, 0] > 5.0, 1]
+        assert len(e) > 1000 and np.percentile(e, 99) < TRACKING_P99, np.percentile(e, 99)
+    # phi falls
+    phis = [(s.t, s.phi) for s in status if s.phi is not None]
+    assert phis[-1][1] < 0.5 * [p for t, p in phis if t >= 10][0]
+    # altitudes: the layers differ by at least the minimum separation, and are flown
+    z = {v: np.median(tracks.by_vehicle[v][tracks.by_vehicle[v][:, 0] > 30, 3]) for v in (0, 1)}
+    assert abs(z[0] - z[1]) >= sc.vehicles.min_vertical_separation
+    assert status[-1].live == [0, 1]
+    assert abs(status[-1].altitudes[0] - status[-1].altitudes[1]) >= 10.0
+
+
+@pytest.mark.parametrize("mission", [80.0], indirect=True)
+def test_killed_vehicle_is_dropped_and_the_other_keeps_covering(mission):
+    mission.start_mission()
+    mission.fly_until(35.0)
+    victim = mission.launch.procs["vehicle-sim-1"]
+    victim.expected_exit = True
+    os.kill(victim.popen.pid, signal.SIGKILL)
+    t_kill = mission.mission_time()
+    mission.fly_until(80.0)
+    mission.close()
+    survivors = {p.name: p.popen.returncode for p in mission.launch.procs.values()
+                 if p.name != "vehicle-sim-1"}
+    assert all(rc == 0 for rc in survivors.values()), survivors
+    _, messages = read_mcap(mission.launch.mcap)
+    status = [m for _, _, m in messages if isinstance(m, MissionStatus)]
+    dropped = [s.t for s in status if s.t > t_kill and s.live == [0]]
+    assert dropped and dropped[0] <= t_kill + 2.0, (t_kill, dropped[:3])
+    assert all(s.live == [0] for s in status if s.t > t_kill + 2.0)
+    cmds = [m for _, _, m in messages if isinstance(m, TrajectoryCommand)]
+    assert not [c for c in cmds if c.vehicle == 1 and c.issued > t_kill + 2.0]
+    after = [c.issued for c in cmds if c.vehicle == 0 and c.issued > t_kill + 2.0]
+    assert len(after) > 30 and max(after) > 75.0
+    poses = [m for _, _, m in messages if isinstance(m, TruePose) and m.vehicle == 0]
+    late = [p for p in poses if p.t > t_kill + 5.0]
+    assert late and min(p.speed for p in late) > 2.0  # still flying, not loitering
+    phi = [(s.t, s.phi) for s in status if s.phi is not None]
+    assert [p for t, p in phi if t > 78.0][0] < [p for t, p in phi if t > t_kill + 2.0][0]
+
+
+@pytest.mark.parametrize("mission", [40.0], indirect=True)
+def test_bad_messages_are_rejected_and_nothing_crashes(mission):
+    mission.start_mission()
+    mission.fly_until(8.0)
+    k, put = mission.keys, mission.session.put
+    put(k.command(0), b"\x00\xffnot msgpack")
+    put(k.command(0), msgspec.msgpack.encode(  # a valid message of the wrong kind
+        VehicleState(vehicle=0, t=1.0, x=1.0, y=2.0, z=3.0, heading=0.0, speed=1.0,
+                     turn_rate=0.0)))
+    put(k.state(1), msgspec.msgpack.encode(  # NaN where a state enters
+        {"type": "vehicle_state/1", "vehicle": 1, "t": 9.0, "x": math.nan, "y": 0.0,
+         "z": 0.0, "heading": 0.0, "speed": 1.0, "turn_rate": 0.0}))
+    put(k.look(0), msgspec.msgpack.encode({"type": "look/1", "vehicle": "zero"}))
+    put(k.targets(), b"")
+    mission.fly_until(30.0)
+    assert not mission.launch.dead()
+    logs = {n: p.log.read_text() for n, p in mission.launch.procs.items()}
+    assert "rejected an invalid TrajectoryCommand" in logs["vehicle-sim-0"]
+    assert "rejected an invalid VehicleState" in logs["coordinator"]
+    assert "rejected an invalid Look" in logs["fusion"]
+    assert "rejected an invalid TargetBeliefs" in logs["coordinator"]
+    assert "Traceback" not in "".join(logs.values())
+    mission.close()
+    _, messages = read_mcap(mission.launch.mcap)
+    states = [m for _, _, m in messages if isinstance(m, VehicleState) and m.vehicle == 0]
+    assert [s.mode for s in states if s.t > 20.0][-1] == "tracking"
+    assert any(isinstance(m, Look) for _, _, m in messages)
+    assert any(isinstance(m, TargetBeliefs) for _, _, m in messages)
