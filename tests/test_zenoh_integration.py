@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from smc import scenario
-from smc.export import commanded, collect, read_mcap, tracking_error
+from smc.export import collect, commanded, read_mcap, tracking_error
 from smc.messages import (
     Look,
     MissionStatus,

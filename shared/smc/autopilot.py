@@ -33,7 +33,11 @@ def command_reference(t, x, y, heading, speed, turn_rate):
     v = np.asarray(speed, float)
     w = np.asarray(turn_rate, float)
     c, s = np.cos(h), np.sin(h)
-    dv = np.gradient(v, t) if len(t) > 1 else np.zeros_like(v)
+    dv = np.zeros_like(v)
+    if len(t) > 1:  # one-sided differences at the ends, central inside
+        d = np.diff(v) / np.diff(t)
+        dv[0], dv[-1] = d[0], d[-1]
+        dv[1:-1] = 0.5 * (d[:-1] + d[1:])
     ax = dv * c - v * w * s
     ay = dv * s + v * w * c
     return (t, np.asarray(x, float), np.asarray(y, float), v * c, v * s, ax, ay)

@@ -9,62 +9,57 @@ counts and logs (once per kind) what it rejects, and never raises on bad bytes.
 from __future__ import annotations
 
 import logging
-import math
 from collections import Counter
-from typing import Literal
+from typing import Annotated, Literal
 
 import msgspec
+from msgspec import Meta
 
 log = logging.getLogger(__name__)
 
 Mode = Literal["waiting", "tracking", "loiter", "rtl", "landing", "landed"]
 Status = Literal["tentative", "confirmed", "rejected"]
 
+# Bounds checked in C by the decoder: NaN fails every comparison, so these also reject NaN
+# and infinities where a message enters a service.
+F = Annotated[float, Meta(ge=-1e9, le=1e9)]  # a finite number
+Time = Annotated[float, Meta(ge=0.0, le=1e9)]  # mission time [s]
+Prob = Annotated[float, Meta(ge=0.0, le=1.0)]
+NonNeg = Annotated[float, Meta(ge=0.0, le=1e9)]
+Id = Annotated[int, Meta(ge=0, le=1_000_000)]
+
 
 class _Message(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True,
                tag_field="type"):
-    """Base: every float field must be finite."""
-
-    def __post_init__(self) -> None:
-        for name in self.__struct_fields__:
-            _check_finite(name, getattr(self, name))
-
-
-def _check_finite(name: str, value) -> None:
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            raise ValueError(f"{name}: expected a finite number, got {value}")
-    elif isinstance(value, (list, tuple)) and value and isinstance(value[0], float):
-        if not all(math.isfinite(v) for v in value):
-            raise ValueError(f"{name}: expected finite numbers")
+    """Base of every message: a tagged, closed struct."""
 
 
 class VehicleState(_Message, tag="vehicle_state/1"):
     """A vehicle's state estimate (sec. III.B, S-hat), mission frame, at mission time t."""
 
-    vehicle: int
-    t: float
-    x: float
-    y: float
-    z: float
-    heading: float  # rad, CCW from +x
-    speed: float  # horizontal ground speed
-    turn_rate: float  # rad/s
-    vz: float = 0.0
+    vehicle: Id
+    t: Time
+    x: F
+    y: F
+    z: F
+    heading: Annotated[float, Meta(ge=-7.0, le=7.0)]  # rad, CCW from +x
+    speed: NonNeg  # horizontal ground speed
+    turn_rate: F  # rad/s
+    vz: F = 0.0
     mode: Mode = "tracking"
 
 
 class TruePose(_Message, tag="true_pose/1"):
     """Ground truth of the simulated vehicle: for the simulated sensor and the record only."""
 
-    vehicle: int
-    t: float
-    x: float
-    y: float
-    z: float
-    heading: float
-    speed: float
-    turn_rate: float
+    vehicle: Id
+    t: Time
+    x: F
+    y: F
+    z: F
+    heading: F
+    speed: NonNeg
+    turn_rate: F
 
 
 class TrajectoryCommand(_Message, tag="trajectory_command/1"):
@@ -73,19 +68,18 @@ class TrajectoryCommand(_Message, tag="trajectory_command/1"):
     Pitch, roll and their rates are commanded zero and not carried.
     """
 
-    vehicle: int
-    seq: int
-    issued: float  # mission time of the replan
-    t: list[float]
-    x: list[float]
-    y: list[float]
-    heading: list[float]
-    speed: list[float]
-    turn_rate: list[float]
-    z: float  # Z_d, the vehicle's altitude layer
+    vehicle: Id
+    seq: Annotated[int, Meta(ge=0)]
+    issued: Time  # mission time of the replan
+    t: Annotated[list[Time], Meta(min_length=2, max_length=100_000)]
+    x: list[F]
+    y: list[F]
+    heading: list[F]
+    speed: list[NonNeg]
+    turn_rate: list[F]
+    z: F  # Z_d, the vehicle's altitude layer
 
     def __post_init__(self) -> None:
-        super().__post_init__()
         n = len(self.t)
         if n < 2:
             raise ValueError("t: expected at least 2 samples")
@@ -99,69 +93,59 @@ class TrajectoryCommand(_Message, tag="trajectory_command/1"):
 class Detection(_Message, tag="detection/1"):
     """One ATR report in a look: measured position and observed class."""
 
-    x: float
-    y: float
+    x: F
+    y: F
     adversarial: bool
 
 
 class Look(_Message, tag="look/1"):
     """One camera look: the circular footprint and its detections (possibly none)."""
 
-    vehicle: int
-    seq: int
-    t: float
-    x: float  # footprint centre
-    y: float
-    radius: float
+    vehicle: Id
+    seq: Annotated[int, Meta(ge=0)]
+    t: Time
+    x: F  # footprint centre
+    y: F
+    radius: Annotated[float, Meta(gt=0.0, le=1e9)]
     detections: list[Detection] = []
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.radius <= 0:
-            raise ValueError("radius: expected a positive footprint radius")
 
 
 class TargetBelief(_Message, tag="target_belief/1"):
     """What fusion believes about one track (sec. II.C)."""
 
-    track: int
-    x: float
-    y: float
-    cov: tuple[float, float, float]  # P_xx, P_xy, P_yy
-    p_detect: float  # pi: SPRT detection probability
-    p_adversarial: float  # p: class probability
+    track: Id
+    x: F
+    y: F
+    cov: tuple[F, F, F]  # P_xx, P_xy, P_yy
+    p_detect: Prob  # pi: SPRT detection probability
+    p_adversarial: Prob  # p: class probability
     status: Status
-    weight: float  # w_i of eq. 30, normalised
+    weight: Prob  # w_i of eq. 30, normalised
 
 
 class TargetBeliefs(_Message, tag="target_beliefs/1"):
-    seq: int
-    t: float
+    seq: Annotated[int, Meta(ge=0)]
+    t: Time
     tracks: list[TargetBelief] = []
 
 
 class MissionStatus(_Message, tag="mission_status/1"):
     """The coordinator's view: coverage metric phi (eq. 2), live vehicles and their layers."""
 
-    t: float
-    phi: float | None
-    live: list[int]
-    altitudes: list[float]
-    replans: int
+    t: Time
+    phi: NonNeg | None
+    live: list[Id]
+    altitudes: list[F]
+    replans: Annotated[int, Meta(ge=0)]
 
 
 class MissionStart(_Message, tag="mission_start/1"):
     """Announced by the launcher once every service is alive: the shared mission clock."""
 
     mission: str
-    wall_start: float  # POSIX time at mission time 0
-    speed: float  # mission seconds per wall second
-    duration: float
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.speed <= 0:
-            raise ValueError("speed: expected a positive factor")
+    wall_start: Annotated[float, Meta(ge=0.0, le=1e11)]  # POSIX time at mission time 0
+    speed: Annotated[float, Meta(gt=0.0, le=1e6)]  # mission seconds per wall second
+    duration: NonNeg
 
 
 ALL_TYPES = (VehicleState, TruePose, TrajectoryCommand, Look, TargetBeliefs, MissionStatus,

@@ -59,6 +59,7 @@ class VehicleSim(Service):
         self.rejected = 0
         self._last_heading = h
         self._empty = np.zeros(2)
+        self._truth_key, self._state_key = ctx.keys.truth(i), ctx.keys.state(i)
         ap.fly(s.copy(), 1, 0.01, 0.0, ap.HOLD_VELOCITY, *(self._empty,) * 7, 0.0, 0.0, 0.0,
                0.0, 0.0, 0.0, np.zeros((1, 2)), self.params)  # load the kernel now
         ctx.bus.subscribe(ctx.keys.command(i), TrajectoryCommand, self.on_command)
@@ -156,11 +157,11 @@ class VehicleSim(Service):
         if self.mode == "landed":
             speed = turn = 0.0
         heading = math.remainder(s[ap.HEADING], math.tau)
-        keys, bus = self.ctx.keys, self.ctx.bus
-        bus.publish(keys.truth(i), TruePose(vehicle=i, t=t, x=s[ap.X], y=s[ap.Y], z=s[ap.Z],
+        bus = self.ctx.bus
+        bus.publish(self._truth_key, TruePose(vehicle=i, t=t, x=s[ap.X], y=s[ap.Y], z=s[ap.Z],
                                             heading=heading, speed=speed, turn_rate=turn))
         n = self.rng.standard_normal(5).tolist()
-        bus.publish(keys.state(i), VehicleState(
+        bus.publish(self._state_key, VehicleState(
             vehicle=i, t=t,
             x=s[ap.X] + spec.noise_position * n[0], y=s[ap.Y] + spec.noise_position * n[1],
             z=s[ap.Z] + spec.noise_position * n[2],

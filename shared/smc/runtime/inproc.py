@@ -43,7 +43,9 @@ class Simulation:
 
     # -- scheduling --------------------------------------------------------------------
     def schedule(self, t: float, fn: Callable, *args) -> None:
-        heapq.heappush(self._heap, (max(t, self.t), next(self._seq), fn, args))
+        if t < self.t:
+            t = self.t
+        heapq.heappush(self._heap, (t, next(self._seq), fn, args))
 
     def run_until(self, t_end: float) -> None:
         """Process every event up to and including mission time t_end."""

@@ -1,0 +1,158 @@
+"""The services' real code on the in-process transport: the vehicle simulator's autopilot
+and failsafes, the coordinator's joins and leaves, determinism of a whole mission."""
+
+import msgspec
+import numpy as np
+import pytest
+from smc_services.vehicle_sim import VehicleSim
+
+from smc import scenario
+from smc.messages import MissionStatus, TrajectoryCommand, TruePose, VehicleState
+from smc.mission import Mission
+from smc.runtime.bus import Keys
+from smc.runtime.inproc import Simulation
+from smc.runtime.service import Context
+from smc.runtime.simulated import build
+
+
+def one_vehicle(flight_time=600.0, **sim_spec):
+    sc = scenario.load("bimodal")
+    sc = msgspec.structs.replace(
+        sc, mission=msgspec.structs.replace(sc.mission, duration=flight_time),
+        vehicle_sim=msgspec.structs.replace(sc.vehicle_sim, **sim_spec))
+    mission = Mission.from_scenario(sc, vehicles=1)
+    sim = Simulation()
+    keys = Keys("t")
+    bus, clock = sim.node()
+    vs = VehicleSim(Context(bus, clock, keys, mission, ident=0))
+    ground, gclock = sim.node()
+    truth, states = [], []
+    ground.subscribe(keys.truth(0), TruePose, lambda k, m: truth.append(m))
+    ground.subscribe(keys.state(0), VehicleState, lambda k, m: states.append(m))
+    sim.schedule(0.0, vs.start)
+    return sim, vs, ground, gclock, keys, truth, states
+
+
+def line_command(t0, x0, y0, speed=8.0, seq=0, z=75.0):
+    t = t0 + 0.1 * np.arange(51)
+    return TrajectoryCommand(vehicle=0, seq=seq, issued=t0, t=t.tolist(),
+                             x=(x0 + speed * (t - t0)).tolist(), y=[y0] * 51,
+                             heading=[0.0] * 51, speed=[speed] * 51, turn_rate=[0.0] * 51,
+                             z=z)
+
+
+def test_tracks_a_commanded_line_closely():
+    sim, vs, ground, gclock, keys, truth, _ = one_vehicle()
+    x0 = 20.0
+
+    def command():
+        t = sim.t
+        ground.publish(keys.command(0), line_command(t, x0 + 8.0 * t, 20.0, seq=int(t)))
+
+    gclock.every(1.0, command, first=0.0)
+    sim.run_until(20.0)
+    late = [p for p in truth if p.t >= 8.0]
+    err = [np.hypot(p.x - (x0 + 8.0 * p.t), p.y - 20.0) for p in late]
+    assert np.median(err) < 1.5 and max(err) < 4.0, (np.median(err), max(err))
+    assert vs.mode == "tracking"
+    assert abs(late[-1].z - 75.0) < 2.0  # climbed/descended to the commanded layer
+
+
+def test_loiters_when_commands_stop_then_resumes():
+    sim, vs, ground, gclock, keys, truth, states = one_vehicle()
+    for t in range(5):
+        sim.schedule(float(t), lambda t=t: ground.publish(
+            keys.command(0), line_command(float(t), 20.0 + 8.0 * t, 20.0, seq=t)))
+    sim.run_until(20.0)
+    modes = [(s.t, s.mode) for s in states]
+    first_loiter = next(t for t, m in modes if m == "loiter")
+    # last command received at t = 4, timeout 2 s (+ one state period to notice)
+    assert 6.0 <= first_loiter <= 6.2 + 1e-9
+    held = [p for p in truth if p.t > first_loiter + 8.0]
+    # holds within a few feet; residual speed is the 1 ft/s gusts being rejected
+    assert np.ptp([p.x for p in held]) < 3.0 and max(p.speed for p in held) < 3.0
+    ground.publish(keys.command(0), line_command(sim.t, held[-1].x, held[-1].y, seq=9))
+    sim.run_until(23.0)
+    assert states[-1].mode == "tracking"
+
+
+def test_returns_to_start_and_lands_when_flight_time_is_spent():
+    sim, vs, ground, gclock, keys, truth, states = one_vehicle(flight_time=15.0)
+    gclock.every(1.0, lambda: ground.publish(
+        keys.command(0), line_command(sim.t, 20.0 + 8.0 * sim.t, 20.0, seq=int(sim.t))),
+        first=0.0)
+    sim.run_until(120.0)
+    modes = [s.mode for s in states]
+    assert "rtl" in modes and modes[-1] == "landed"
+    home = (vs.home[0], vs.home[1])
+    last = truth[-1]
+    assert np.hypot(last.x - home[0], last.y - home[1]) < 3.0 and last.z == 0.0
+
+
+def test_kinematic_limits_hold():
+    sim, vs, ground, gclock, keys, truth, _ = one_vehicle(wind_speed=0.0, gust_sigma=0.0)
+    # a command far off: the autopilot must not exceed its limits to catch up
+    gclock.every(1.0, lambda: ground.publish(
+        keys.command(0), line_command(sim.t, 150.0, 150.0, speed=10.0, seq=int(sim.t))),
+        first=0.0)
+    sim.run_until(30.0)
+    spec = vs.spec
+    speed = np.array([p.speed for p in truth])
+    assert speed.max() <= spec.speed_max + 1e-6
+    v = np.array([[p.speed * np.cos(p.heading), p.speed * np.sin(p.heading)] for p in truth])
+    acc = np.linalg.norm(np.diff(v, axis=0), axis=1) / 0.1
+    assert acc.max() <= spec.accel_max * 1.01
+
+
+@pytest.fixture(scope="module")
+def bimodal2():
+    return Mission.from_scenario(scenario.load("bimodal"), vehicles=2, duration=120.0)
+
+
+def statuses(sm):
+    return [m for _, _, m in sm.sink.messages if isinstance(m, MissionStatus)]
+
+
+def test_leave_and_rejoin_within_two_seconds(bimodal2):
+    sm = build(bimodal2)
+    sm.run_until(30.0)
+    sm.kill("vehicle-sim", 1)
+    t_kill = sm.sim.t
+    sm.run_until(50.0)
+    st = statuses(sm)
+    first_without = min(s.t for s in st if s.t > t_kill and 1 not in s.live)
+    assert first_without - t_kill <= 2.0
+    cmds = [m for _, _, m in sm.sink.messages if isinstance(m, TrajectoryCommand)]
+    assert not [c for c in cmds if c.vehicle == 1 and t_kill + 1.0 < c.issued < 50.0]
+    assert [c for c in cmds if c.vehicle == 0 and c.issued > 45.0]
+    node = sm.add("vehicle-sim", 1)  # restart: it rejoins
+    sm.sim.schedule(sm.sim.t, node.service.start)
+    t_join = sm.sim.t
+    sm.run_until(70.0)
+    st = statuses(sm)
+    first_with = min(s.t for s in st if s.t > t_join and 1 in s.live)
+    assert first_with - t_join <= 2.0
+    cmds = [m for _, _, m in sm.sink.messages if isinstance(m, TrajectoryCommand)]
+    assert [c for c in cmds if c.vehicle == 1 and c.issued > t_join + 2.0]
+
+
+def test_whole_mission_is_deterministic_for_a_seed(bimodal2):
+    def run(seed):
+        m = Mission.from_scenario(bimodal2.scenario, vehicles=2, duration=40.0, seed=seed)
+        sm = build(m)
+        sm.run_until(40.0)
+        return [(t, k, msgspec.msgpack.encode(msg)) for t, k, msg in sm.sink.messages]
+
+    a, b, c = run(3), run(3), run(4)
+    assert a == b
+    assert a != c
+
+
+def test_phi_falls_and_layers_are_flown(bimodal2):
+    sm = build(bimodal2)
+    sm.run_until(120.0)
+    st = statuses(sm)
+    assert st[-1].phi < 0.5 * [s.phi for s in st if s.t >= 10][0]
+    truth = [m for _, _, m in sm.sink.messages if isinstance(m, TruePose) and m.t > 60]
+    z = {v: np.median([p.z for p in truth if p.vehicle == v]) for v in (0, 1)}
+    assert abs(z[0] - z[1]) >= bimodal2.scenario.vehicles.min_vertical_separation
