@@ -72,7 +72,7 @@ def test_loiters_when_commands_stop_then_resumes():
     # holds within a few feet; residual speed is the 1 ft/s gusts being rejected
     assert np.ptp([p.x for p in held]) < 3.0 and max(p.speed for p in held) < 3.0
     ground.publish(keys.command(0), line_command(sim.t, held[-1].x, held[-1].y, seq=9))
-    sim.run_until(23.0)
+    sim.run_until(21.5)  # one command only: tracking for command_timeout, then loiter again
     assert states[-1].mode == "tracking"
 
 
