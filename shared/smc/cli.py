@@ -3,6 +3,7 @@
     smc sim SCENARIO [--vehicles N] [--duration S] [--seed N] [--model M] --out DIR [--ideal]
     smc run SCENARIO [--vehicles N] [--speed X] [--duration S] [--seed N] --out DIR
     smc export LOG.mcap --out DIR
+    smc start --scenario FILE --zenoh CONFIG --mission NAME [--speed X] [--duration S]
     smc service NAME --scenario FILE --zenoh CONFIG [--id N] [--mission NAME] [--log PATH]
     smc scenarios
 """
@@ -58,6 +59,16 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("log", type=Path)
     e.add_argument("--out", required=True, type=Path)
     e.set_defaults(func=_cmd_export)
+
+    st = sub.add_parser("start", help="deployed: wait for the services, announce the start")
+    st.add_argument("--scenario", required=True, help="scenario file or shipped name")
+    st.add_argument("--zenoh", required=True, help="Zenoh client config (JSON5)")
+    st.add_argument("--mission", required=True, help="mission name (key namespace)")
+    st.add_argument("--speed", type=_positive_float, default=1.0)
+    st.add_argument("--duration", type=_positive_float, help="mission time [s] (default T_f)")
+    st.add_argument("--timeout", type=_positive_float, default=300.0,
+                    help="wall seconds to wait for every service (default 300)")
+    st.set_defaults(func=_cmd_start)
 
     sv = sub.add_parser("service", help="run one service over Zenoh")
     sv.add_argument("name", choices=SERVICES)
@@ -246,6 +257,42 @@ def _export_quietly(out: Path) -> None:
         print(f"smc: exported what was recorded into {out}/", file=sys.stderr)
     except Exception as e:  # the log may be empty if the recorder died first
         print(f"smc: could not export the partial log: {e}", file=sys.stderr)
+
+
+def _cmd_start(args) -> int:
+    import signal
+
+    from smc.runtime import launcher
+    from smc.runtime import zenoh_bus as zb
+
+    sc = scenarios.load(args.scenario)
+    n, duration = sc.vehicles.count, args.duration or sc.mission.duration
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    station = launcher.Station(zb.load_config(args.zenoh), args.mission)
+    try:
+        keys = station.keys
+        want = {keys.alive(r, 0) for r in ("recorder", "fusion", "coordinator")}
+        want |= {keys.alive(r, i) for r in ("vehicle-sim", "atr-sensor") for i in range(n)}
+        deadline = time.monotonic() + args.timeout
+        while station.missing(want):
+            if stop.is_set() or time.monotonic() > deadline:
+                print(f"smc: error: not alive: {sorted(station.missing(want))}",
+                      file=sys.stderr)
+                return 1
+            stop.wait(0.2)
+        station.start_mission(args.speed, duration)
+        print(f"mission {args.mission} started (x{args.speed:g}, {duration:g} s)")
+        while not stop.is_set() and station.mission_time() < duration:
+            stop.wait(1.0)
+            st = station.status[-1] if station.status else None
+            if st is not None:
+                print(f"t={station.mission_time():7.1f} s  phi={st.phi}  live={st.live}",
+                      flush=True)
+    finally:
+        station.close()
+    return 0
 
 
 def _cmd_export(args) -> int:

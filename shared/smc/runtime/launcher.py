@@ -136,86 +136,39 @@ def wait_port(port: int, proc: Proc, timeout: float = 15.0) -> None:
     raise LaunchError(f"the Zenoh router did not listen on port {port} within {timeout} s")
 
 
-class Mission:
-    """One mission's processes over Zenoh, step by step (tests drive it the same way):
-    router, session, services, wait until alive, start, fly, stop. A `with` block
-    stops every process it started, also when something fails."""
+class Station:
+    """The ground-station side of a mission over Zenoh: watches liveliness and status,
+    announces the mission start and answers late joiners' queries for it. Used by the
+    launcher (`smc run`) and, in a deployment, by `smc start`."""
 
-    def __init__(self, sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None,
-                 speed: float = 1.0, duration: float | None = None, seed: int | None = None,
-                 mission: str = "default", env: dict | None = None):
-        out.mkdir(parents=True, exist_ok=True)
-        eff = effective(sc, vehicles=vehicles, seed=seed)
-        scenario_path = out / "scenario.toml"
-        scenario_path.write_bytes(scenarios.dumps(eff))
-        self.scenario = eff
-        self.launch = Launch(out, scenario_path, mission, eff.vehicles.count, speed,
-                             duration if duration is not None else eff.mission.duration)
-        if env:
-            self.launch.env.update(env)
+    def __init__(self, zenoh_config, mission: str):
         self.keys = Keys(mission)
+        self.mission = mission
         self.codec = Codec()
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.launch.router_config = zb.write_config(out / "zenoh-router.json5",
-                                                    zb.router_config(self.endpoint))
-        self.launch.client_config = zb.write_config(out / "zenoh-client.json5",
-                                                    zb.client_config(self.endpoint))
-        self.session = None
+        self.session = zb.open_session(zenoh_config)
         self.alive: set[str] = set()
         self.status: list[MissionStatus] = []
         self.wall_start: float | None = None
+        self.speed = 1.0
         self._lock = threading.Lock()
-        self._decl: list = []
         self._start_msg: bytes | None = None
-
-    def __enter__(self) -> Mission:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    # -- steps -------------------------------------------------------------------------------
-    def start_router(self) -> None:
-        router = self.launch.spawn("router", ["-m", "smc.runtime.router", "--config",
-                                              str(self.launch.router_config)])
-        wait_port(int(self.endpoint.rsplit(":", 1)[1]), router)
-
-    def open_session(self) -> None:
-        self.session = zb.open_session(zb.load_config(self.launch.client_config))
         keys, s = self.keys, self.session
-        self._decl += [
+        self._decl = [
             s.liveliness().declare_subscriber(keys.alive_all(), self._on_alive, history=True),
             s.declare_subscriber(keys.status(), self._on_status),
             s.declare_queryable(keys.start(), self._on_query),
         ]
 
-    def start_services(self) -> None:
-        for role, ident in self.launch.expected():
-            self.launch.spawn_service(role, ident)
+    def missing(self, want: set[str]) -> set[str]:
+        with self._lock:
+            return want - self.alive
 
-    def wait_alive(self, want: set[str] | None = None, timeout: float = READY_TIMEOUT,
-                   stop_event: threading.Event | None = None) -> bool:
-        """Until every expected service holds its liveliness token; False if stopped."""
-        want = want or {self.keys.alive(r, i) for r, i in self.launch.expected()}
-        deadline = time.monotonic() + timeout
-        while True:
-            with self._lock:
-                missing = want - self.alive
-            if not missing:
-                return True
-            _check(self.launch)
-            if stop_event is not None and stop_event.is_set():
-                return False
-            if time.monotonic() > deadline:
-                raise LaunchError(f"services not alive after {timeout:.0f} s: "
-                                  f"{sorted(missing)}")
-            time.sleep(0.05)
-
-    def start_mission(self) -> None:
+    def start_mission(self, speed: float, duration: float) -> None:
         """Announce mission time 0, START_LEAD seconds from now, to every service."""
+        self.speed = speed
         self.wall_start = time.time() + START_LEAD
-        msg = MissionStart(mission=self.launch.mission, wall_start=self.wall_start,
-                           speed=self.launch.speed, duration=self.launch.duration)
+        msg = MissionStart(mission=self.mission, wall_start=self.wall_start, speed=speed,
+                           duration=duration)
         self._start_msg = self.codec.encode(msg)
         self.session.put(self.keys.start(), self._start_msg,
                          encoding=zb.zenoh.Encoding(zb.ENCODING))
@@ -223,22 +176,7 @@ class Mission:
     def mission_time(self) -> float:
         if self.wall_start is None:
             return 0.0
-        return max(0.0, (time.time() - self.wall_start) * self.launch.speed)
-
-    def fly_until(self, t: float, progress=None, stop_event: threading.Event | None = None,
-                  check: bool = True) -> bool:
-        """Wait until mission time t (False if stopped first), watching the services."""
-        stop_event = stop_event or threading.Event()
-        end_wall = self.wall_start + t / self.launch.speed
-        while not stop_event.is_set():
-            if check:
-                _check(self.launch)
-            if progress is not None:
-                progress(self.mission_time(), self.status[-1] if self.status else None)
-            if time.time() >= end_wall:
-                return True
-            stop_event.wait(min(0.1, max(0.0, end_wall - time.time())))
-        return False
+        return max(0.0, (time.time() - self.wall_start) * self.speed)
 
     def close(self) -> None:
         for d in self._decl:
@@ -247,12 +185,8 @@ class Mission:
             except Exception:
                 pass
         self._decl.clear()
-        if self.session is not None:
-            self.session.close()
-            self.session = None
-        self.launch.stop_all()
+        self.session.close()
 
-    # -- callbacks (Zenoh threads) -----------------------------------------------------------
     def _on_alive(self, sample) -> None:
         key = str(sample.key_expr)
         with self._lock:
@@ -270,6 +204,102 @@ class Mission:
         if self._start_msg is not None:
             query.reply(self.keys.start(), self._start_msg,
                         encoding=zb.zenoh.Encoding(zb.ENCODING))
+
+
+class Mission:
+    """One mission's processes over Zenoh, step by step (tests drive it the same way):
+    router, station session, services, wait until alive, start, fly, stop. A `with`
+    block stops every process it started, also when something fails."""
+
+    def __init__(self, sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None,
+                 speed: float = 1.0, duration: float | None = None, seed: int | None = None,
+                 mission: str = "default", env: dict | None = None):
+        out.mkdir(parents=True, exist_ok=True)
+        eff = effective(sc, vehicles=vehicles, seed=seed)
+        scenario_path = out / "scenario.toml"
+        scenario_path.write_bytes(scenarios.dumps(eff))
+        self.scenario = eff
+        self.launch = Launch(out, scenario_path, mission, eff.vehicles.count, speed,
+                             duration if duration is not None else eff.mission.duration)
+        if env:
+            self.launch.env.update(env)
+        self.keys = Keys(mission)
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.launch.router_config = zb.write_config(out / "zenoh-router.json5",
+                                                    zb.router_config(self.endpoint))
+        self.launch.client_config = zb.write_config(out / "zenoh-client.json5",
+                                                    zb.client_config(self.endpoint))
+        self.station: Station | None = None
+
+    def __enter__(self) -> Mission:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def session(self):
+        return self.station.session
+
+    @property
+    def status(self) -> list[MissionStatus]:
+        return self.station.status
+
+    def start_router(self) -> None:
+        router = self.launch.spawn("router", ["-m", "smc.runtime.router", "--config",
+                                              str(self.launch.router_config)])
+        wait_port(int(self.endpoint.rsplit(":", 1)[1]), router)
+
+    def open_session(self) -> None:
+        self.station = Station(zb.load_config(self.launch.client_config), self.launch.mission)
+
+    def start_services(self) -> None:
+        for role, ident in self.launch.expected():
+            self.launch.spawn_service(role, ident)
+
+    def wait_alive(self, want: set[str] | None = None, timeout: float = READY_TIMEOUT,
+                   stop_event: threading.Event | None = None) -> bool:
+        """Until every expected service holds its liveliness token; False if stopped."""
+        want = want or {self.keys.alive(r, i) for r, i in self.launch.expected()}
+        deadline = time.monotonic() + timeout
+        while True:
+            missing = self.station.missing(want)
+            if not missing:
+                return True
+            _check(self.launch)
+            if stop_event is not None and stop_event.is_set():
+                return False
+            if time.monotonic() > deadline:
+                raise LaunchError(f"services not alive after {timeout:.0f} s: "
+                                  f"{sorted(missing)}")
+            time.sleep(0.05)
+
+    def start_mission(self) -> None:
+        self.station.start_mission(self.launch.speed, self.launch.duration)
+
+    def mission_time(self) -> float:
+        return self.station.mission_time() if self.station else 0.0
+
+    def fly_until(self, t: float, progress=None, stop_event: threading.Event | None = None,
+                  check: bool = True) -> bool:
+        """Wait until mission time t (False if stopped first), watching the services."""
+        stop_event = stop_event or threading.Event()
+        end_wall = self.station.wall_start + t / self.launch.speed
+        while not stop_event.is_set():
+            if check:
+                _check(self.launch)
+            if progress is not None:
+                progress(self.mission_time(), self.status[-1] if self.status else None)
+            if time.time() >= end_wall:
+                return True
+            stop_event.wait(min(0.1, max(0.0, end_wall - time.time())))
+        return False
+
+    def close(self) -> None:
+        if self.station is not None:
+            self.station.close()
+            self.station = None
+        self.launch.stop_all()
 
 
 def run(sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None, speed: float = 1.0,

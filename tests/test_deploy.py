@@ -1,0 +1,113 @@
+"""deploy/: the shipped Zenoh configs and unit files, and a walk-through of a per-service
+deployment on loopback: router from its config, each service from its own entry point
+(as systemd starts them), `smc start` announcing the mission."""
+
+import configparser
+import os
+import re
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from smc.export import read_mcap
+from smc.messages import TrajectoryCommand, TruePose
+from smc.runtime.launcher import Proc, free_port, wait_port
+
+ROOT = Path(__file__).resolve().parents[1]
+DEPLOY = ROOT / "deploy"
+BIN = Path(sys.executable).parent
+
+
+@pytest.mark.parametrize("name", ["router", "client", "router-tls", "client-tls"])
+def test_zenoh_configs_load_and_never_scout_by_multicast(name):
+    cfg = zenoh.Config.from_file(str(DEPLOY / "zenoh" / f"{name}.json5"))
+    assert cfg.get_json("scouting/multicast/enabled") == "false"
+    mode = cfg.get_json("mode").strip('"')
+    assert mode == ("router" if name.startswith("router") else "client")
+    if name.endswith("tls"):
+        eps = cfg.get_json("listen/endpoints" if mode == "router" else "connect/endpoints")
+        assert "tls/" in eps
+
+
+def test_a_unit_for_every_service_and_entry_points_exist():
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    units = sorted(p.name for p in (DEPLOY / "systemd").glob("*.service"))
+    assert units == sorted(["smc-router.service", "smc-coordinator.service",
+                            "smc-fusion.service", "smc-recorder.service",
+                            "smc-vehicle-sim@.service", "smc-atr-sensor@.service"])
+    for u in units:
+        cp = configparser.ConfigParser(interpolation=None)
+        cp.read(DEPLOY / "systemd" / u)
+        exe = Path(cp["Service"]["ExecStart"].split()[0]).name
+        assert exe in scripts, (u, exe)
+        if "@" in u:
+            assert "--id %i" in cp["Service"]["ExecStart"]
+
+
+def _client_config(tmp: Path, port: int) -> Path:
+    text = (DEPLOY / "zenoh" / "client.json5").read_text()
+    text = text.replace("GROUND_STATION:7447", f"127.0.0.1:{port}")
+    p = tmp / "client.json5"
+    p.write_text(text)
+    return p
+
+
+def _router_config(tmp: Path, port: int) -> Path:
+    text = (DEPLOY / "zenoh" / "router.json5").read_text()
+    text = re.sub(r"tcp/0\.0\.0\.0:7447", f"tcp/127.0.0.1:{port}", text)
+    p = tmp / "router.json5"
+    p.write_text(text)
+    return p
+
+
+def test_service_by_service_deployment(tmp_path):
+    port = free_port()
+    router_cfg, client_cfg = _router_config(tmp_path, port), _client_config(tmp_path, port)
+    env = dict(os.environ)
+    common = ["--scenario", "bimodal", "--zenoh", str(client_cfg), "--mission", "field"]
+    procs: list[Proc] = []
+
+    def start(name, argv):
+        log = tmp_path / f"{name}.log"
+        with open(log, "wb") as f:
+            p = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT,
+                                 stdin=subprocess.DEVNULL, env=env)
+        procs.append(Proc(name, name, 0, p, log))
+        return procs[-1]
+
+    try:
+        router = start("router", [str(BIN / "smc-router"), "--config", str(router_cfg)])
+        wait_port(port, router)
+        start("recorder", [str(BIN / "smc-recorder"), *common, "--log",
+                           str(tmp_path / "field.mcap")])
+        start("fusion", [str(BIN / "smc-fusion"), *common])
+        start("coordinator", [str(BIN / "smc-coordinator"), *common])
+        for i in range(2):
+            start(f"vehicle-sim-{i}", [str(BIN / "smc-vehicle-sim"), *common, "--id", str(i)])
+            start(f"atr-sensor-{i}", [str(BIN / "smc-atr-sensor"), *common, "--id", str(i)])
+        starter = subprocess.run(
+            [str(BIN / "smc"), "start", *common, "--speed", "20", "--duration", "30",
+             "--timeout", "90"], capture_output=True, text=True, timeout=180, env=env)
+        assert starter.returncode == 0, starter.stderr
+        assert "mission field started" in starter.stdout
+        assert not [p.name for p in procs if p.popen.poll() is not None]
+    finally:
+        for p in reversed(procs):
+            if p.popen.poll() is None:
+                p.popen.terminate()
+        for p in reversed(procs):
+            try:
+                p.popen.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.popen.kill()
+                p.popen.wait()
+    for p in procs:
+        assert p.popen.returncode == 0, (p.name, p.log.read_text()[-2000:])
+    _, messages = read_mcap(tmp_path / "field.mcap")
+    cmds = {m.vehicle for _, _, m in messages if isinstance(m, TrajectoryCommand)}
+    poses = [m for _, _, m in messages if isinstance(m, TruePose)]
+    assert cmds == {0, 1} and max(p.t for p in poses) > 25.0  # bimodal has 2 vehicles
