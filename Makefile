@@ -16,9 +16,12 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[dev]'
 	@touch $(STAMP)
 
+# A real mission: router and every service as its own process over Zenoh, 600 s of
+# mission time sped up 12x (about a minute).
 demo: $(STAMP)
-	$(VENV)/bin/smc sim bimodal --vehicles 2 --seed 1 --out $(OUT)/demo
-	@echo "Figures: $(OUT)/demo/trajectory.png and $(OUT)/demo/metric.png"
+	$(VENV)/bin/smc run bimodal --vehicles 2 --speed 12 --out $(OUT)/demo
+	@echo "Figures: $(OUT)/demo/trajectory.png, metric.png and tracking.png;" \
+	      "log: $(OUT)/demo/mission.mcap (Foxglove); process logs: $(OUT)/demo/logs/"
 
 test: $(STAMP)
 	$(PY) -m pytest -q

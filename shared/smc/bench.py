@@ -82,9 +82,146 @@ def replan_ms(N: int = 8) -> float:
     return best_of(lambda: planner.plan(state, cov, z)) * 1e3
 
 
+def sim_rtf(vehicles: int = 4, duration: float = 600.0) -> tuple[float, float]:
+    """Real-time factor of the services on the in-process bus (what `smc sim` runs),
+    without and with exporting the files."""
+    from pathlib import Path
+    from tempfile import TemporaryDirectory
+
+    from smc import scenario
+    from smc.export import write_outputs
+    from smc.mission import Mission
+    from smc.runtime.simulated import build
+
+    m = Mission.from_scenario(scenario.load("bimodal"), vehicles=vehicles, duration=duration)
+    build(m).run_until(5.0)  # warm up
+    t0 = time.perf_counter()
+    sm = build(m)
+    sm.run_until(duration)
+    t1 = time.perf_counter()
+    with TemporaryDirectory() as d:
+        write_outputs(sm.sink.messages, m, Path(d))
+    t2 = time.perf_counter()
+    return duration / (t1 - t0), duration / (t2 - t0)
+
+
+def run_rtf(vehicles: int = 4, duration: float = 600.0, speed: float = 50.0) -> dict:
+    """`smc run` at a speed-up: wall time, and whether the services kept up with it."""
+    from pathlib import Path
+    from tempfile import TemporaryDirectory
+
+    from smc import scenario
+    from smc.export import collect, commanded, read_mcap, tracking_error
+    from smc.runtime import launcher
+
+    with TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        launch = launcher.run(scenario.load("bimodal"), Path(d), vehicles=vehicles,
+                              speed=speed, duration=duration, mission="bench")
+        wall = time.perf_counter() - t0
+        _, messages = read_mcap(launch.mcap)
+    tracks, commands, status = collect(messages)
+    states = min(len(a) for a in tracks.by_vehicle.values()) if tracks.by_vehicle else 0
+    err = tracking_error(tracks, commanded(tracks, commands))
+    p99 = max(np.percentile(e[e[:, 0] > 5, 1], 99) for e in err.values()) if err else np.nan
+    return {"wall": wall, "rtf_total": duration / wall, "mission_wall": duration / speed,
+            "replans": status[-1].replans if status else 0,
+            "replans_expected": int(duration), "states": states,
+            "states_expected": int(duration * 10) + 1, "tracking_p99": p99}
+
+
+def command_latency(n: int = 300, rate: float = 50.0) -> tuple[float, float]:
+    """Coordinator publish to vehicle receipt over Zenoh through a router, on loopback:
+    a real-size trajectory command, decoded on the receiver's event loop. (median, p99) ms."""
+    import json
+    import subprocess
+    import sys
+    import threading
+    from pathlib import Path
+    from tempfile import TemporaryDirectory
+
+    from smc.messages import TrajectoryCommand
+    from smc.runtime import launcher
+    from smc.runtime import zenoh_bus as zb
+
+    base = time.time()
+    with TemporaryDirectory() as d:
+        d = Path(d)
+        port = launcher.free_port()
+        endpoint = f"tcp/127.0.0.1:{port}"
+        router_cfg = zb.write_config(d / "r.json5", zb.router_config(endpoint))
+        router = subprocess.Popen([sys.executable, "-m", "smc.runtime.router", "--config",
+                                   str(router_cfg)], stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL)
+        out = d / "lat.json"
+        try:
+            launcher.wait_port(port, launcher.Proc("router", "router", 0, router, d / "x"))
+            rx = subprocess.Popen([sys.executable, "-m", "smc.bench", "--latency-receiver",
+                                   endpoint, str(base), str(n), str(out)],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            with zb.open_session(zb.client_config(endpoint)) as session:
+                bus = zb.ZenohBus(session, zb.EventLoop())
+                ready = threading.Event()
+                watch = session.liveliness().declare_subscriber(
+                    "smc/bench/alive/**", lambda s: ready.set(), history=True)
+                if not ready.wait(30):
+                    raise RuntimeError("latency receiver did not come up")
+                watch.undeclare()
+                t = [0.1 * k for k in range(51)]
+                for k in range(n + 50):  # the first 50 while routes are being set up
+                    cmd = TrajectoryCommand(vehicle=0, seq=k, issued=time.time() - base, t=t,
+                                            x=t, y=t, heading=[0.0] * 51, speed=[7.5] * 51,
+                                            turn_rate=[0.0] * 51, z=50.0)
+                    bus.publish("smc/bench/vehicle/0/command", cmd)
+                    time.sleep(1.0 / rate)
+                rx.wait(timeout=30)
+                bus.close()
+        finally:
+            router.terminate()
+            router.wait()
+        lat = np.array(json.loads(out.read_text()))
+    return float(np.median(lat)), float(np.percentile(lat, 99))
+
+
+def _latency_receiver(endpoint: str, base: float, n: int, out: str) -> int:
+    import json
+    import threading
+
+    from smc.messages import TrajectoryCommand
+    from smc.runtime import zenoh_bus as zb
+
+    lat: list[float] = []
+    stop = threading.Event()
+
+    def on_cmd(key, cmd) -> None:
+        if cmd.seq >= 50:
+            lat.append((time.time() - base - cmd.issued) * 1e3)
+        if len(lat) >= n:
+            stop.set()
+
+    with zb.open_session(zb.client_config(endpoint)) as session:
+        loop = zb.EventLoop()
+        bus = zb.ZenohBus(session, loop)
+        bus.subscribe("smc/bench/vehicle/0/command", TrajectoryCommand, on_cmd)
+        bus.declare_alive("smc/bench/alive/rx/0")
+        timer = threading.Timer(60.0, stop.set)
+        timer.daemon = True
+        timer.start()
+        loop.run(stop)
+        bus.close()
+    with open(out, "w") as f:
+        json.dump(lat, f)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
-    argparse.ArgumentParser(prog="smc.bench", description=__doc__.split("\n\n")[0]).parse_args(
-        argv)
+    p = argparse.ArgumentParser(prog="smc.bench", description=__doc__.split("\n\n")[0])
+    p.add_argument("--latency-receiver", nargs=4, help=argparse.SUPPRESS)
+    p.add_argument("--skip-runtime", action="store_true", help="only the numerical core")
+    args = p.parse_args(argv)
+    if args.latency_receiver:
+        e, b, n, o = args.latency_receiver
+        return _latency_receiver(e, float(b), int(n), o)
     print("== SMC numerical core (K = 50: 2601 modes; best of repeats, one core) ==")
     print("coverage update + control law, second-order Dubins, per vehicle-step:")
     for N in (1, 8, 32):
@@ -100,6 +237,26 @@ def main(argv: list[str] | None = None) -> int:
     for n in (50, 500):
         print(f"  {n}x{n} grid: {mu_ms(n):8.3f} ms")
     print(f"one replan (N = 8, horizon 5 s at dt 0.05 s): {replan_ms(8):.2f} ms")
+    if args.skip_runtime:
+        return 0
+    print("== distributed runtime (4 vehicles, 600 s of mission, bimodal) ==")
+    rtf, rtf_files = sim_rtf()
+    print(f"smc sim (services, in-process bus): {rtf:5.0f}x real time "
+          f"({rtf_files:.0f}x with exporting the files); goal 500x: {rtf / 500:.2f} of it")
+    med, p99 = command_latency()
+    print(f"command latency, publish -> vehicle receipt over Zenoh (router, loopback): "
+          f"median {med:.3f} ms, p99 {p99:.3f} ms; goal median <= 1 ms: "
+          f"{'met' if med <= 1 else 'missed'}")
+    for speed in (50.0, 100.0):
+        r = run_rtf(speed=speed)
+        kept = (r["replans"] >= 0.95 * r["replans_expected"]
+                and r["states"] >= 0.95 * r["states_expected"])
+        print(f"smc run at x{speed:g}: {r['wall']:.1f} s wall in all ({r['rtf_total']:.0f}x "
+              f"real time with start-up and export-free shutdown; the mission itself "
+              f"{r['mission_wall']:.0f} s); replans {r['replans']}/{r['replans_expected']}, "
+              f"states per vehicle {r['states']}/{r['states_expected']}, tracking p99 "
+              f"{r['tracking_p99']:.2f}: {'kept up' if kept else 'fell behind'}; "
+              f"goal 50x: {'met' if kept and speed >= 50 else 'not met'}")
     return 0
 
 

@@ -18,7 +18,8 @@ import numpy as np
 from smc import plots, records
 from smc import scenario as scenarios
 from smc.coverage import CoverageState
-from smc.messages import Message, MissionStatus, TrajectoryCommand, TruePose, VehicleState
+from smc.messages import Message as MessageUnion
+from smc.messages import MissionStatus, TrajectoryCommand, TruePose, VehicleState
 from smc.mission import Mission
 
 MAX_SAMPLE_GAP = 0.5  # s, as the coordinator: a longer gap is not coverage
@@ -72,22 +73,25 @@ def commanded(tracks: Tracks, commands: dict[int, list[TrajectoryCommand]]) -> T
     out = {}
     for v, act in tracks.by_vehicle.items():
         cmds = sorted(commands.get(v, []), key=lambda c: (c.issued, c.seq))
-        rows = []
-        issued = np.array([c.issued for c in cmds])
-        for t in act[:, 0]:
-            k = np.searchsorted(issued, t, side="right") - 1
-            if k < 0:
-                continue
+        if not cmds:
+            continue
+        t_act = act[:, 0]
+        which = np.searchsorted([c.issued for c in cmds], t_act, side="right") - 1
+        parts = []
+        for k in np.unique(which[which >= 0]):
             c = cmds[k]
-            if not c.t[0] <= t <= c.t[-1]:
+            t = t_act[which == k]
+            t = t[(t >= c.t[0]) & (t <= c.t[-1])]
+            if len(t) == 0:
                 continue
-            heading = np.unwrap(c.heading)
-            rows.append((t, np.interp(t, c.t, c.x), np.interp(t, c.t, c.y), c.z,
-                         float(np.remainder(np.interp(t, c.t, heading) + np.pi, 2 * np.pi)
-                               - np.pi),
-                         np.interp(t, c.t, c.speed), np.interp(t, c.t, c.turn_rate)))
-        if rows:
-            out[v] = np.array(rows)
+            ct = np.asarray(c.t)
+            heading = np.interp(t, ct, np.unwrap(c.heading))
+            parts.append(np.column_stack([
+                t, np.interp(t, ct, c.x), np.interp(t, ct, c.y), np.full(len(t), c.z),
+                np.remainder(heading + np.pi, 2 * np.pi) - np.pi,
+                np.interp(t, ct, c.speed), np.interp(t, ct, c.turn_rate)]))
+        if parts:
+            out[v] = np.concatenate(parts)
     return Tracks(out)
 
 
@@ -165,34 +169,39 @@ def _write_tracks(path: Path, tracks: Tracks) -> None:
 
 # -- MCAP --------------------------------------------------------------------------------
 def read_mcap(path) -> tuple[scenarios.Scenario, list[tuple[float, str, object]]]:
-    """The scenario and every message of an MCAP log, also of one cut short by a kill."""
-    from mcap.exceptions import McapError
-    from mcap.reader import NonSeekingReader
+    """The scenario and every message of an MCAP log, also of one cut short by a kill.
 
-    decoder = msgspec.json.Decoder(Message)
+    One streaming pass over the records (chunks are opened as they come), so everything
+    before a truncation is kept.
+    """
+    from mcap.exceptions import McapError
+    from mcap.records import Attachment, Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    decoder = msgspec.json.Decoder(MessageUnion)
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}  # id -> (topic, schema name)
     messages: list[tuple[float, str, object]] = []
     scenario_text = None
     with open(path, "rb") as f:
-        reader = NonSeekingReader(f)
         try:
-            for att in reader.iter_attachments():
-                if att.name == "scenario.toml":
-                    scenario_text = att.data
-        except (McapError, EOFError, ValueError):
-            pass
-        f.seek(0)
-        reader = NonSeekingReader(f)
-        try:
-            for schema, channel, message in reader.iter_messages():
-                if schema is None or schema.name == "smc.AliveEvent":
-                    continue
-                try:
-                    msg = decoder.decode(message.data)
-                except msgspec.ValidationError:
-                    continue
-                messages.append((message.log_time / 1e9, channel.topic, msg))
-        except (McapError, EOFError, ValueError, msgspec.DecodeError):
-            pass  # a log cut short by a kill: keep every complete chunk before it
+            for rec in StreamReader(f, skip_magic=False).records:
+                if isinstance(rec, Message):
+                    topic, schema = channels.get(rec.channel_id, ("", ""))
+                    if not schema.startswith("smc.") or schema == "smc.AliveEvent":
+                        continue
+                    try:
+                        messages.append((rec.log_time / 1e9, topic, decoder.decode(rec.data)))
+                    except (msgspec.ValidationError, msgspec.DecodeError):
+                        continue
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
+                elif isinstance(rec, Schema):
+                    schemas[rec.id] = rec.name
+                elif isinstance(rec, Attachment) and rec.name == "scenario.toml":
+                    scenario_text = rec.data
+        except (McapError, EOFError, ValueError, OSError):
+            pass  # a log cut short by a kill: keep every complete record before it
     if scenario_text is None:
         raise scenarios.ScenarioError(f"{path}: no scenario.toml attachment in this log")
     return scenarios.loads(scenario_text, source=f"{path}:scenario.toml"), messages

@@ -15,12 +15,13 @@ from matplotlib.patches import Polygon, Rectangle  # noqa: E402
 def trajectory_figure(path: Path, grid, density, paths, zones=(), title: str = "",
                       units: str = "", labels=None) -> None:
     """Trajectories [(x, y), ...] over the prior density, the region outlined, zones hatched."""
-    fig, ax = plt.subplots(figsize=(7, 6.2), layout="constrained")
+    fig, ax = plt.subplots(figsize=(7, 6.2))
+    fig.subplots_adjust(left=0.1, right=0.98, bottom=0.08, top=0.94)
     r = grid.region
     density = np.asarray(density, float)
     mesh = ax.pcolormesh(grid.x_edges, grid.y_edges, density.T, cmap="Greens", shading="flat",
                          vmin=0.0, vmax=1.6 * density.max(), alpha=0.85)
-    fig.colorbar(mesh, ax=ax, shrink=0.8, label="prior density (normalised)")
+    fig.colorbar(mesh, ax=ax, shrink=0.8, pad=0.02, label="prior density (normalised)")
     for poly in zones:
         ax.add_patch(Polygon(poly, closed=True, facecolor="0.6", edgecolor="0.3", alpha=0.7,
                              hatch="//"))
@@ -56,7 +57,8 @@ def metric_figure(path: Path, t, phi, title: str = "") -> None:
     t = np.asarray(t, float)
     phi = np.asarray(phi, float)
     ok = (t > 0) & np.isfinite(phi) & (phi > 0)
-    fig, ax = plt.subplots(figsize=(6.5, 4.5), layout="constrained")
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    fig.subplots_adjust(left=0.13, right=0.97, bottom=0.12, top=0.92)
     ax.loglog(t[ok], phi[ok], lw=1.5, label="phi(t)")
     if ok.sum() > 2:
         t0, p0 = t[ok][len(t[ok]) // 10], phi[ok][len(t[ok]) // 10]
@@ -78,8 +80,11 @@ def tracking_figure(path: Path, actual: dict, commanded: dict, title: str = "",
     actual, commanded: vehicle -> array (n, 7) of t, x, y, z, heading, speed, turn_rate.
     """
     vehicles = sorted(actual)[:max_vehicles] or [None]
-    fig, axes = plt.subplots(len(vehicles), 2, figsize=(10, 2.6 * len(vehicles)),
-                             layout="constrained", squeeze=False, sharex=True)
+    rows = len(vehicles)
+    fig, axes = plt.subplots(rows, 2, figsize=(10, 0.6 + 2.4 * rows), squeeze=False,
+                             sharex=True)
+    fig.subplots_adjust(left=0.09, right=0.98, bottom=0.5 / (0.6 + 2.4 * rows) + 0.03,
+                        top=1 - 0.45 / (0.6 + 2.4 * rows), wspace=0.22, hspace=0.12)
     for row, v in enumerate(vehicles):
         for col, (k, name) in enumerate(((1, "x"), (2, "y"))):
             ax = axes[row, col]

@@ -40,20 +40,21 @@ def _cos_sin(a, out_c, out_s):
 
 
 @njit(cache=True, fastmath={"reassoc", "contract"})
-def _gradient(A, cu, su, cv, sv, ih, pk, G, H):
-    """(B_u, B_v) = sum_k A_k grad f_k in the unit frame, A = Lambda_k S_k (eq. 13)."""
+def _gradient(A, cuh, su, cvh, sv, ih, pk, H):
+    """(B_u, B_v) = sum_k A_k grad f_k in the unit frame, A = Lambda_k S_k (eq. 13).
+
+    cuh, cvh: cos(pi k u) / sqrt(a_k) (the separable 1/h_k already applied)."""
     K1 = A.shape[0]
     for k2 in range(K1):
         H[k2] = 0.0
     bu = 0.0
     for k1 in range(K1):
         g = 0.0
-        cuk = cu[k1] * ih[k1]
+        c = cuh[k1]
         for k2 in range(K1):
             a = A[k1, k2]
-            g += a * cv[k2] * ih[k2]
-            H[k2] += cuk * a
-        G[k1] = g
+            g += a * cvh[k2]
+            H[k2] += c * a
         bu -= pk[k1] * su[k1] * ih[k1] * g
     bv = 0.0
     for k2 in range(K1):
@@ -69,8 +70,7 @@ def coverage_gradient(S, Lambda, ih, u, v):
     cu, su, cv, sv = np.empty(K1), np.empty(K1), np.empty(K1), np.empty(K1)
     _cos_sin(math.pi * u, cu, su)
     _cos_sin(math.pi * v, cv, sv)
-    G, H = np.empty(K1), np.empty(K1)
-    return _gradient(Lambda * S, cu, su, cv, sv, ih, pk, G, H)
+    return _gradient(Lambda * S, cu * ih, su, cv * ih, sv, ih, pk, np.empty(K1))
 
 
 @njit(cache=True, fastmath={"reassoc", "contract"})
@@ -97,7 +97,6 @@ def rollout(model, n_steps, dt, S, mu, Lambda, ih, ax, ay, lim, state, record):
     cv = np.empty((N, K1))
     su = np.empty(K1)
     sv = np.empty(K1)
-    G = np.empty(K1)
     H = np.empty(K1)
     A = np.empty((K1, K1))
     inside = np.empty(N, dtype=np.bool_)
@@ -113,8 +112,11 @@ def rollout(model, n_steps, dt, S, mu, Lambda, ih, ax, ay, lim, state, record):
             inside[j] = (px >= 0.0) and (px <= ax) and (py >= 0.0) and (py <= ay)
             _cos_sin(math.pi * px / ax, cu[j], su)
             _cos_sin(math.pi * py / ay, cv[j], sv)
+            for k in range(K1):  # fold in the separable normaliser 1/h_k = ih[k1] ih[k2]
+                cu[j, k] *= ih[k]
+                cv[j, k] *= ih[k]
             if inside[j]:
-                bu, bv = _gradient(A, cu[j], su, cv[j], sv, ih, pk, G, H)
+                bu, bv = _gradient(A, cu[j], su, cv[j], sv, ih, pk, H)
                 Bx, By = bu / ax, bv / ay  # chain rule: unit frame -> scaled frame
             else:
                 Bx, By = px - 0.5 * ax, py - 0.5 * ay  # boundary control, eq. 31-32
@@ -158,14 +160,21 @@ def rollout(model, n_steps, dt, S, mu, Lambda, ih, ax, ay, lim, state, record):
             state[j, 6] = be
         # Coverage update with the positions at the start of the step (eq. 9); time
         # outside the region is not coverage of it and does not count in N t.
+        n_in = 0
         for j in range(N):
             if not inside[j]:
                 continue
-            inside_time += dt
+            n_in += 1
             for k1 in range(K1):
-                c = dt * cu[j, k1] * ih[k1]
+                c = dt * cu[j, k1]
                 for k2 in range(K1):
-                    S[k1, k2] += c * cv[j, k2] * ih[k2] - dt * mu[k1, k2]
+                    S[k1, k2] += c * cv[j, k2]
+        if n_in:
+            inside_time += dt * n_in
+            w = dt * n_in
+            for k1 in range(K1):
+                for k2 in range(K1):
+                    S[k1, k2] -= w * mu[k1, k2]
     for j in range(N):
         _record(record, n_steps, j, state[j, 0], state[j, 1], state[j, 2], state[j, 3],
                 state[j, 4])

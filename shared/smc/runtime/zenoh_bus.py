@@ -189,7 +189,7 @@ class ZenohBus(Bus):
         if pub is None:
             pub = self._pubs[key] = self.session.declare_publisher(
                 key, encoding=zenoh.Encoding(ENCODING),
-                congestion_control=zenoh.CongestionControl.BLOCK)
+                congestion_control=zenoh.CongestionControl.BLOCK, express=True)
         pub.put(data)
 
     def subscribe(self, keyexpr: str, kind: type | None, handler: Handler) -> None:

@@ -1,0 +1,130 @@
+"""`smc run` and `smc export` as a user runs them: real processes over Zenoh, logs,
+files, a clean stop on Ctrl-C, a non-zero exit naming a service that died, and a record
+that survives a killed recorder."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from smc import scenario
+from smc.export import read_mcap
+from smc.runtime import launcher
+
+SERVICES = ["router", "recorder", "fusion", "coordinator", "atr-sensor-0", "atr-sensor-1",
+            "vehicle-sim-0", "vehicle-sim-1"]
+
+
+def smc_run(out, *extra, duration="30", speed="20"):
+    return subprocess.Popen(
+        [sys.executable, "-m", "smc.cli", "run", "bimodal", "--vehicles", "2", "--speed", speed,
+         "--duration", duration, "--out", str(out), "--quiet", *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+
+
+def children_of(out) -> list[int]:
+    """PIDs of processes still running with this output folder on their command line."""
+    found = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
+    return [int(p) for p in found.stdout.split()]
+
+
+def wait_for(predicate, timeout=60.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def started(out) -> bool:
+    log = out / "logs" / "coordinator.log"
+    return log.exists() and "starts" in log.read_text()
+
+
+@pytest.fixture
+def reap():
+    procs = []
+    yield procs
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+
+
+def test_run_writes_logs_log_and_files_and_export_reproduces_them(tmp_path, reap):
+    out = tmp_path / "run"
+    p = smc_run(out)
+    reap.append(p)
+    stdout, stderr = p.communicate(timeout=240)
+    assert p.returncode == 0, stderr
+    assert "over Zenoh" in stdout and "phi" in stdout
+    for name in SERVICES:
+        assert (out / "logs" / f"{name}.log").stat().st_size > 0, name
+    for name in ("mission.mcap", "trajectory.csv", "commands.csv", "metric.csv", "prior.npz",
+                 "trajectory.png", "metric.png", "tracking.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert not children_of(out)
+    again = tmp_path / "again"
+    e = subprocess.run([sys.executable, "-m", "smc.cli", "export", str(out / "mission.mcap"),
+                        "--out", str(again)], capture_output=True, text=True, timeout=120)
+    assert e.returncode == 0, e.stderr
+    for name in ("trajectory.csv", "commands.csv", "metric.csv"):
+        assert (again / name).read_bytes() == (out / name).read_bytes(), name
+
+
+def test_ctrl_c_stops_everything_cleanly(tmp_path, reap):
+    out = tmp_path / "run"
+    p = smc_run(out, duration="600")
+    reap.append(p)
+    assert wait_for(lambda: started(out)), "mission never started"
+    time.sleep(1.0)
+    p.send_signal(signal.SIGINT)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 130, stderr
+    assert wait_for(lambda: not children_of(out), 10)
+    assert (out / "trajectory.csv").exists()  # what was flown is still exported
+    for name in SERVICES[1:]:
+        assert "stopped" in (out / "logs" / f"{name}.log").read_text(), name
+
+
+def test_a_dead_service_fails_the_run_by_name(tmp_path, reap):
+    out = tmp_path / "run"
+    p = smc_run(out, duration="600")
+    reap.append(p)
+    assert wait_for(lambda: started(out)), "mission never started"
+    victim = subprocess.run(["pgrep", "-f", f"service coordinator --scenario {out}"],
+                            capture_output=True, text=True).stdout.split()
+    assert victim
+    os.kill(int(victim[0]), signal.SIGKILL)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 1
+    assert "service coordinator exited unexpectedly" in stderr
+    assert "coordinator.log" in stderr
+    assert wait_for(lambda: not children_of(out), 10)
+
+
+def test_killed_recorder_loses_at_most_a_second(tmp_path):
+    speed = 20.0
+    with launcher.Mission(scenario.load("bimodal"), tmp_path, vehicles=2, speed=speed,
+                          duration=60.0, mission="rec") as m:
+        m.start_router()
+        m.open_session()
+        m.start_services()
+        m.wait_alive(timeout=90)
+        m.start_mission()
+        m.fly_until(30.0)
+        rec = m.launch.procs["recorder"]
+        rec.expected_exit = True
+        os.kill(rec.popen.pid, signal.SIGKILL)
+        t_kill = m.mission_time()
+    _, messages = read_mcap(m.launch.mcap)
+    t_last = max(t for t, _, _ in messages)  # the recorder's receipt time, mission s
+    lost_wall = (t_kill - t_last) / speed
+    assert lost_wall <= 1.0, (t_kill, t_last)
+    assert len(messages) > 500
+    assert np.isfinite(t_last)
