@@ -19,8 +19,15 @@ from smc import plots, records
 from smc import scenario as scenarios
 from smc.coverage import CoverageState
 from smc.messages import Message as MessageUnion
-from smc.messages import MissionStatus, TrajectoryCommand, TruePose, VehicleState
+from smc.messages import (
+    MissionStatus,
+    TargetBeliefs,
+    TrajectoryCommand,
+    TruePose,
+    VehicleState,
+)
 from smc.mission import Mission
+from smc.targets import ground_truth
 
 MAX_SAMPLE_GAP = 0.5  # s, as the coordinator: a longer gap is not coverage
 
@@ -34,6 +41,36 @@ class Tracks:
     @property
     def vehicles(self) -> list[int]:
         return sorted(self.by_vehicle)
+
+
+TARGETS_HEADER = "t,track,x,y,cov_trace,p_detect,p_adversarial,status"
+TRUTH_HEADER = "target,x,y,adversarial"
+
+
+def belief_rows(messages) -> list[tuple]:
+    """A row per track whenever its belief changes, from the fusion's TargetBeliefs."""
+    last: dict[int, tuple] = {}
+    rows = []
+    for _, _, msg in messages:
+        if not isinstance(msg, TargetBeliefs):
+            continue
+        for b in msg.tracks:
+            state = (round(b.x, 6), round(b.y, 6), round(b.cov[0] + b.cov[2], 6),
+                     round(b.p_detect, 9), round(b.p_adversarial, 9), b.status)
+            if last.get(b.track) != state:
+                last[b.track] = state
+                rows.append((msg.t, b.track, b.x, b.y, b.cov[0] + b.cov[2], b.p_detect,
+                             b.p_adversarial, b.status))
+    return rows
+
+
+def final_beliefs(messages):
+    """The last TargetBeliefs of the mission, or None."""
+    out = None
+    for _, _, msg in messages:
+        if isinstance(msg, TargetBeliefs):
+            out = msg
+    return out
 
 
 def collect(messages: Iterable[tuple[float, str, object]]):
@@ -140,8 +177,29 @@ def write_outputs(messages, mission: Mission, out: Path, title: str = "") -> dic
     plots.tracking_figure(out / "tracking.png", tracks.by_vehicle, cmd.by_vehicle,
                           title=title, units=units)
     err = tracking_error(tracks, cmd)
+    targets = ground_truth(mission.scenario, mission.region, mission.seed)
+    if targets or final_beliefs(messages) and final_beliefs(messages).tracks:
+        _write_search(out, messages, targets, mission, tracks, title)
     return {"vehicles": tracks.vehicles, "phi": phi, "t": t, "tracking_error": err,
             "replans": status[-1].replans if status else 0}
+
+
+def _write_search(out: Path, messages, targets, mission: Mission, tracks: Tracks,
+                  title: str) -> None:
+    rows = belief_rows(messages)
+    with open(out / "targets.csv", "w") as f:
+        f.write(TARGETS_HEADER + "\n")
+        for t, k, x, y, tr, pd, pa, st in rows:
+            f.write(f"{t:.3f},{k},{x:.6g},{y:.6g},{tr:.6g},{pd:.6g},{pa:.6g},{st}\n")
+    with open(out / "truth.csv", "w") as f:
+        f.write(TRUTH_HEADER + "\n")
+        for i, t in enumerate(targets):
+            f.write(f"{i},{t.x:.6g},{t.y:.6g},{int(t.adversarial)}\n")
+    final = final_beliefs(messages)
+    paths = [(a[:, 1], a[:, 2]) for a in (tracks.by_vehicle[v] for v in tracks.vehicles)]
+    plots.search_figure(out / "search.png", mission.grid, paths, targets,
+                        final.tracks if final else [], mission.scenario.sensor.radius,
+                        title=title, units=mission.scenario.region.units)
 
 
 def tracking_error(actual: Tracks, cmd: Tracks) -> dict[int, np.ndarray]:

@@ -104,3 +104,51 @@ def tracking_figure(path: Path, actual: dict, commanded: dict, title: str = "",
     fig.suptitle(title or "Tracking of position: commanded (red) and actual (blue)")
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def search_figure(path: Path, grid, paths, targets, beliefs, radius: float, title: str = "",
+                  units: str = "") -> None:
+    """Adaptive search like the paper's Fig. 10: the trajectory, the estimated targets with
+    circles of radius sqrt(tr P) (their uncertainty), the true targets, the footprint."""
+    from matplotlib.patches import Circle
+
+    fig, ax = plt.subplots(figsize=(7, 6.6))
+    fig.subplots_adjust(left=0.1, right=0.98, bottom=0.08, top=0.93)
+    r = grid.region
+    for j, (x, y) in enumerate(paths):
+        if len(x):
+            ax.plot(x, y, lw=0.6, color=plt.get_cmap("tab10")(j % 10), alpha=0.55)
+            ax.add_patch(Circle((x[-1], y[-1]), radius, color="0.5", alpha=0.35, lw=0))
+    for t in targets:
+        ax.plot(t.x, t.y, marker="X" if t.adversarial else "P", ms=12, ls="",
+                color="tab:red" if t.adversarial else "tab:blue", mec="k")
+    for b in beliefs:
+        if b.status == "rejected":
+            continue
+        c = plt.get_cmap("coolwarm")(b.p_adversarial)
+        ax.add_patch(Circle((b.x, b.y), np.sqrt(b.cov[0] + b.cov[2]), fill=False, lw=1.5,
+                            ls="-" if b.status == "confirmed" else ":", edgecolor=c))
+        ax.plot(b.x, b.y, "o", ms=4, color=c, mec="k")
+    ax.add_patch(Rectangle((r.x_min, r.y_min), r.width, r.height, fill=False, lw=2,
+                           edgecolor="tab:green"))
+    from matplotlib.lines import Line2D
+
+    handles = [
+        Line2D([], [], marker="X", ls="", color="tab:red", mec="k", ms=10,
+               label="true target, adversarial"),
+        Line2D([], [], marker="P", ls="", color="tab:blue", mec="k", ms=10,
+               label="true target, not adversarial"),
+        Line2D([], [], marker="o", ls="-", color="0.3", mfc="none",
+               label="estimate, circle sqrt(tr P) (dotted: tentative)"),
+        Line2D([], [], marker="o", ls="", color="0.5", alpha=0.5, ms=12, label="footprint"),
+    ]
+    ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.85)
+    pad = 0.1 * max(r.width, r.height)
+    ax.set_xlim(r.x_min - pad, r.x_max + pad)
+    ax.set_ylim(r.y_min - pad, r.y_max + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel(f"x [{units}]" if units else "x")
+    ax.set_ylabel(f"y [{units}]" if units else "y")
+    ax.set_title(title or "Adaptive search")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

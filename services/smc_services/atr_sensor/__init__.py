@@ -3,15 +3,19 @@
     subscribes  smc/<m>/sim/vehicle/<id>/truth   TruePose (where the camera really is)
     publishes   smc/<m>/sensor/<id>/look         Look: footprint (circle of radius R) and its
                                                  detections, also when there are none
-    parameters  [sensor] radius, look_rate
+    parameters  [sensor] radius, look_rate, p_detect (and zones), position_noise,
+                p_class_correct, false_alarm_rate; [targets] the ground truth
 
-The ATR error model and the ground-truth targets come with adaptive search (sec. II.C).
+The ground truth lives only here (and in the scenario): a target in the footprint is
+detected with p_d of its terrain, measured with noise Q_s, classified right with
+p_class_correct; false alarms come at a Poisson rate per look (sec. IV, ATR abstraction).
 """
 
 from __future__ import annotations
 
-from smc.messages import Look, TruePose
+from smc.messages import Detection, Look, TruePose
 from smc.runtime.service import Context, Service
+from smc.targets import detection_probability, ground_truth, look_detections
 
 
 class AtrSensor(Service):
@@ -19,7 +23,12 @@ class AtrSensor(Service):
 
     def __init__(self, ctx: Context):
         super().__init__(ctx)
-        self.spec = ctx.mission.scenario.sensor
+        m = ctx.mission
+        self.spec = m.scenario.sensor
+        self.radius = self.spec.radius
+        self.targets = ground_truth(m.scenario, m.region, m.seed)
+        self.p_d = detection_probability(self.spec)
+        self.rng = ctx.rng(self.role)
         self.pose: TruePose | None = None
         self.seq = 0
         ctx.bus.subscribe(ctx.keys.truth(ctx.ident), TruePose, self.on_pose)
@@ -35,7 +44,10 @@ class AtrSensor(Service):
         p = self.pose
         if p is None or p.z <= 0.0:  # no pose yet, or on the ground
             return
+        found = look_detections(self.rng, p.x, p.y, self.radius, self.targets, self.p_d,
+                                self.spec)
         self.ctx.bus.publish(self.ctx.keys.look(self.ctx.ident), Look(
             vehicle=self.ctx.ident, seq=self.seq, t=self.ctx.clock.now(), x=p.x, y=p.y,
-            radius=self.spec.radius, detections=[]))
+            radius=self.radius,
+            detections=[Detection(x=x, y=y, adversarial=a) for x, y, a in found]))
         self.seq += 1

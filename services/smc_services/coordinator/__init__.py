@@ -6,17 +6,23 @@
     publishes   smc/<m>/vehicle/<id>/command     TrajectoryCommand (eq. 33), every replan
                 smc/<m>/coordinator/status       MissionStatus: phi, live vehicles, layers
     parameters  [mission] replan_period, horizon, dt; [vehicles] model and limits, altitude
-                band; [coordinator] stale_timeout
+                band; [coordinator] stale_timeout; [search] w0, adapt
 
 Each state report is a sample of the coverage C_t (eq. 1) standing for the time until the
 vehicle's next report. A vehicle whose liveliness token vanishes is dropped at once; one
 that is alive but silent for stale_timeout is left out of planning until it reports again.
+
+The search prior adapts to the beliefs (eq. 28-29), recomputed only when they change, from
+closed-form coefficients of each target's Gaussian. The coverage flown so far is kept:
+S_k = (c_k - mu_k) N t with c_k N t unchanged (CoverageState.set_prior), so vehicles are
+steered to where the new prior exceeds what has already been covered.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from smc.adapted_prior import adapted, gaussian_coefficients
 from smc.coverage import CoverageState
 from smc.messages import MissionStatus, TargetBeliefs, TrajectoryCommand, VehicleState
 from smc.planner import Planner
@@ -42,6 +48,9 @@ class Coordinator(Service):
         self.live: set[int] = set()
         self.latest: dict[int, VehicleState] = {}
         self.beliefs: TargetBeliefs | None = None
+        self._beliefs_dirty = False
+        self.mu0 = m.mu
+        self.search = m.scenario.search
         self.replans = 0
         self.seq = 0
         self._pending: list[tuple[float, float, float]] = []  # (x, y, dt) coverage samples
@@ -82,7 +91,23 @@ class Coordinator(Service):
         self.latest[i] = st
 
     def on_beliefs(self, key: str, beliefs: TargetBeliefs) -> None:
-        self.beliefs = beliefs
+        if self.beliefs is None or beliefs.seq > self.beliefs.seq or beliefs.seq == 0:
+            self.beliefs = beliefs
+            self._beliefs_dirty = True
+
+    def _adapt_prior(self) -> None:
+        """mu_t of eq. 28 from the initial prior and the beliefs' weighted Gaussians."""
+        self._beliefs_dirty = False
+        if not self.search.adapt:
+            return
+        m = self.ctx.mission
+        comps = []
+        for b in self.beliefs.tracks:
+            if b.weight > 0:
+                cov = np.array([[b.cov[0], b.cov[1]], [b.cov[1], b.cov[2]]])
+                comps.append((b.weight, gaussian_coefficients(m.basis, m.region, (b.x, b.y),
+                                                              cov, m.grid)))
+        self.coverage.set_prior(adapted(self.mu0, self.search.w0, comps))
 
     # -- replanning -------------------------------------------------------------------------
     def replan(self) -> None:
@@ -91,6 +116,8 @@ class Coordinator(Service):
             x, y, dt = np.array(self._pending).T
             self.coverage.add_samples(x, y, dt)
             self._pending.clear()
+        if self._beliefs_dirty:
+            self._adapt_prior()
         ids = [i for i in sorted(self.live)
                if i in self.latest and now - self.latest[i].t <= self.stale
                and self.latest[i].mode in ("waiting", "tracking", "loiter")]

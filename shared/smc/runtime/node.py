@@ -9,6 +9,7 @@ SIGTERM and SIGINT stop it cleanly.
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import signal
 import sys
@@ -91,6 +92,11 @@ def run(role: str, args) -> int:
         bus.declare_alive(keys.alive(role, args.id))
         _query_start(session, keys, loop, on_start)
         log.info("ready: %s %d on mission %s", role, args.id, args.mission)
+        # Everything loaded so far (numpy, numba, scipy: ~10^5 objects) lives as long as the
+        # process: freeze it out of the cyclic GC, whose full passes over it stalled a
+        # service for ~100 ms once a mission (seen as 2 s of missing states at x20).
+        gc.collect()
+        gc.freeze()
         loop.run(stop)
         try:
             service.stop()
