@@ -251,9 +251,9 @@ def main(argv: list[str] | None = None) -> int:
         r = run_rtf(speed=speed)
         kept = (r["replans"] >= 0.95 * r["replans_expected"]
                 and r["states"] >= 0.95 * r["states_expected"])
-        print(f"smc run at x{speed:g}: {r['wall']:.1f} s wall in all ({r['rtf_total']:.0f}x "
-              f"real time with start-up and export-free shutdown; the mission itself "
-              f"{r['mission_wall']:.0f} s); replans {r['replans']}/{r['replans_expected']}, "
+        print(f"smc run at x{speed:g}: mission phase {r['mission_wall']:.0f} s wall, "
+              f"{r['wall']:.1f} s with start-up and shutdown ({r['rtf_total']:.0f}x end to "
+              f"end); replans {r['replans']}/{r['replans_expected']}, "
               f"states per vehicle {r['states']}/{r['states_expected']}, tracking p99 "
               f"{r['tracking_p99']:.2f}: {'kept up' if kept else 'fell behind'}; "
               f"goal 50x: {'met' if kept and speed >= 50 else 'not met'}")
