@@ -98,12 +98,32 @@ def run(role: str, args) -> int:
         gc.collect()
         gc.freeze()
         loop.run(stop)
+        log.info("stopping")
+        _watchdog(log, SHUTDOWN_TIMEOUT)
         try:
             service.stop()
         finally:
             bus.close()
     log.info("stopped")
     return 0
+
+
+SHUTDOWN_TIMEOUT = 8.0  # s: a clean stop takes milliseconds; past this, say so and exit
+
+
+def _watchdog(log, timeout: float) -> None:
+    """If closing the service or its Zenoh session hangs, log it and exit non-zero rather
+    than wait for the launcher's SIGKILL (which would leave no trace in the log)."""
+    import os
+
+    def bite() -> None:
+        log.error("shutdown hung for %.0f s (closing the Zenoh session); exiting", timeout)
+        logging.shutdown()
+        os._exit(4)
+
+    t = threading.Timer(timeout, bite)
+    t.daemon = True
+    t.start()
 
 
 def _query_start(session, keys: Keys, loop, on_start) -> None:
