@@ -84,7 +84,7 @@ def replan_ms(N: int = 8) -> float:
 
 def sim_rtf(vehicles: int = 4, duration: float = 600.0) -> tuple[float, float]:
     """Real-time factor of the services on the in-process bus (what `smc sim` runs),
-    without and with exporting the files."""
+    without and with exporting the files; best of three."""
     from pathlib import Path
     from tempfile import TemporaryDirectory
 
@@ -95,14 +95,17 @@ def sim_rtf(vehicles: int = 4, duration: float = 600.0) -> tuple[float, float]:
 
     m = Mission.from_scenario(scenario.load("bimodal"), vehicles=vehicles, duration=duration)
     build(m).run_until(5.0)  # warm up
-    t0 = time.perf_counter()
-    sm = build(m)
-    sm.run_until(duration)
-    t1 = time.perf_counter()
-    with TemporaryDirectory() as d:
-        write_outputs(sm.sink.messages, m, Path(d))
-    t2 = time.perf_counter()
-    return duration / (t1 - t0), duration / (t2 - t0)
+    best = (float("inf"), float("inf"))
+    for _ in range(3):
+        t0 = time.perf_counter()
+        sm = build(m)
+        sm.run_until(duration)
+        t1 = time.perf_counter()
+        with TemporaryDirectory() as d:
+            write_outputs(sm.sink.messages, m, Path(d))
+        t2 = time.perf_counter()
+        best = (min(best[0], t1 - t0), min(best[1], t2 - t0))
+    return duration / best[0], duration / best[1]
 
 
 def run_rtf(vehicles: int = 4, duration: float = 600.0, speed: float = 50.0) -> dict:

@@ -30,8 +30,10 @@ Id = Annotated[int, Meta(ge=0, le=1_000_000)]
 
 
 class _Message(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True,
-               tag_field="type"):
-    """Base of every message: a tagged, closed struct."""
+               tag_field="type", gc=False):
+    """Base of every message: a tagged, closed, immutable struct. Messages hold no
+    reference cycles, so they are kept out of the cyclic GC (gc=False): a recorder holds
+    tens of thousands of them."""
 
 
 class VehicleState(_Message, tag="vehicle_state/1"):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+from collections import deque
 from collections.abc import Callable
 
 import numpy as np
@@ -28,6 +29,7 @@ class Simulation:
         self.delay, self.jitter, self.loss = delay, jitter, loss
         self._rng = np.random.default_rng([seed, 0x5e7])
         self._heap: list = []
+        self._now: deque = deque()  # events due at the current time, in the order scheduled
         self._seq = itertools.count()
         self._subs: list[tuple[str, type, Handler, InProcBus]] = []
         self._route_cache: dict[str, list] = {}
@@ -43,16 +45,24 @@ class Simulation:
 
     # -- scheduling --------------------------------------------------------------------
     def schedule(self, t: float, fn: Callable, *args) -> None:
-        if t < self.t:
-            t = self.t
-        heapq.heappush(self._heap, (t, next(self._seq), fn, args))
+        """Run fn(*args) at mission time t (now, after what is already due, if t has come)."""
+        if t <= self.t:
+            self._now.append((fn, args))
+        else:
+            heapq.heappush(self._heap, (t, next(self._seq), fn, args))
 
     def run_until(self, t_end: float) -> None:
-        """Process every event up to and including mission time t_end."""
-        heap = self._heap
-        while heap and heap[0][0] <= t_end:
-            t, _, fn, args = heapq.heappop(heap)
-            self.t = t
+        """Process every event up to and including mission time t_end: first whatever is
+        due now (FIFO), then the next timed event."""
+        heap, now = self._heap, self._now
+        while True:
+            if now:
+                fn, args = now.popleft()
+            elif heap and heap[0][0] <= t_end:
+                t, _, fn, args = heapq.heappop(heap)
+                self.t = t
+            else:
+                break
             fn(*args)
         self.t = max(self.t, t_end)
 
