@@ -30,11 +30,6 @@ class CoverageState:
         if self.S is None:
             self.S = np.zeros_like(self.mu)
 
-    def copy(self) -> CoverageState:
-        return CoverageState(
-            self.basis, self.region, self.mu, self.S.copy(), self.t, self.vehicle_time
-        )
-
     def add_samples(self, x, y, dt) -> None:
         """Integrate dS_k/dt = W_k = sum_j f_k(z_j) - N mu_k (eq. 9) over samples.
 

@@ -122,10 +122,3 @@ class Grid:
     def mesh(self) -> tuple[np.ndarray, np.ndarray]:
         """Cell-centre coordinates X, Y of shape (nx, ny), indexed [ix, iy]."""
         return np.meshgrid(self.x_centres, self.y_centres, indexing="ij")
-
-    def cell_of(self, x, y) -> tuple[np.ndarray, np.ndarray]:
-        """Indices (ix, iy) of the cells holding points, clipped to the grid."""
-        u, v = self.region.to_unit(x, y)
-        ix = np.clip((u * self.nx).astype(int), 0, self.nx - 1)
-        iy = np.clip((v * self.ny).astype(int), 0, self.ny - 1)
-        return ix, iy

@@ -186,10 +186,5 @@ class Codec:
             return None
 
 
-def to_builtins(msg: _Message) -> dict:
-    """The message as plain JSON-able data (for the recorder's JSON channels)."""
-    return msgspec.to_builtins(msg)
-
-
 def json_schema(kind: type) -> dict:
     return msgspec.json.schema(kind)

@@ -32,10 +32,6 @@ class Plan:
     z: np.ndarray
     inside_time: float  # predicted vehicle-time inside U over the horizon
 
-    @property
-    def n_vehicles(self) -> int:
-        return self.x.shape[1]
-
     def state_at(self, i: int) -> VehicleState:
         """The planned state at sample i, as the planner's next initial condition."""
         return VehicleState(self.x[i], self.y[i], self.heading[i], self.speed[i],

@@ -93,7 +93,3 @@ class VehicleState:
     @property
     def n(self) -> int:
         return len(self.x)
-
-    def take(self, idx) -> VehicleState:
-        return VehicleState(self.x[idx], self.y[idx], self.heading[idx], self.speed[idx],
-                            self.turn_rate[idx])
