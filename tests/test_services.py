@@ -156,3 +156,49 @@ def test_phi_falls_and_layers_are_flown(bimodal2):
     truth = [m for _, _, m in sm.sink.messages if isinstance(m, TruePose) and m.t > 60]
     z = {v: np.median([p.z for p in truth if p.vehicle == v]) for v in (0, 1)}
     assert abs(z[0] - z[1]) >= bimodal2.scenario.vehicles.min_vertical_separation
+
+
+def test_short_horizons_still_command_to_the_plans_end():
+    sc = scenario.load("bimodal")
+    sc = msgspec.structs.replace(sc, mission=msgspec.structs.replace(
+        sc.mission, dt=0.02, replan_period=0.05, horizon=0.05))
+    sm = build(Mission.from_scenario(sc, vehicles=1, duration=5.0))
+    sm.run_until(5.0)
+    cmds = [m for _, _, m in sm.sink.messages if isinstance(m, TrajectoryCommand)]
+    assert len(cmds) > 90  # every replan period, none rejected
+    assert all(c.t[-1] == pytest.approx(c.issued + 0.04) for c in cmds)  # to the plan's end
+
+
+def test_a_sensor_stops_looking_when_its_vehicle_is_gone(bimodal2):
+    from smc.messages import Look
+
+    sm = build(bimodal2)
+    sm.run_until(20.0)
+    sm.kill("vehicle-sim", 1)
+    sm.run_until(40.0)
+    looks = [m for _, _, m in sm.sink.messages if isinstance(m, Look) and m.vehicle == 1]
+    assert looks and max(lk.t for lk in looks) <= 21.0
+
+
+def test_a_timer_started_late_skips_the_ticks_it_missed():
+    sim = Simulation()
+    _, clock = sim.node()
+    sim.run_until(5.0)
+    ticks = []
+    clock.every(1.0, lambda: ticks.append(sim.t), first=0.5)
+    sim.run_until(8.0)
+    assert ticks == [5.5, 6.5, 7.5]
+
+
+def test_odd_beliefs_do_not_cost_the_coordinator_its_replans(bimodal2):
+    from smc.messages import TargetBelief, TargetBeliefs
+
+    sm = build(bimodal2)
+    sm.run_until(5.0)
+    pub, _ = sm.sim.node()
+    odd = TargetBelief(track=7, x=50.0, y=50.0, cov=(0.0, 0.0, 0.0), p_detect=0.5,
+                       p_adversarial=0.5, status="tentative", weight=1.0)
+    pub.publish(sm.keys.targets(), TargetBeliefs(seq=99, t=5.0, tracks=[odd]))
+    sm.run_until(10.0)
+    late = [s for s in statuses(sm) if s.t > 6.0]
+    assert len(late) >= 3 and late[-1].replans > 8

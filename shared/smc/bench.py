@@ -122,10 +122,10 @@ def run_rtf(vehicles: int = 4, duration: float = 600.0, speed: float = 50.0) -> 
         launch = launcher.run(scenario.load("bimodal"), Path(d), vehicles=vehicles,
                               speed=speed, duration=duration, mission="bench")
         wall = time.perf_counter() - t0
-        _, messages = read_mcap(launch.mcap)
+        sc, messages = read_mcap(launch.mcap)
     tracks, commands, status = collect(messages)
     states = min(len(a) for a in tracks.by_vehicle.values()) if tracks.by_vehicle else 0
-    err = tracking_error(tracks, commanded(tracks, commands))
+    err = tracking_error(tracks, commanded(tracks, commands, sc.vehicle_sim.latency))
     p99 = max(np.percentile(e[e[:, 0] > 5, 1], 99) for e in err.values()) if err else np.nan
     return {"wall": wall, "rtf_total": duration / wall, "mission_wall": duration / speed,
             "replans": status[-1].replans if status else 0,

@@ -104,16 +104,18 @@ def _sorted(a: np.ndarray) -> np.ndarray:
     return a[keep]
 
 
-def commanded(tracks: Tracks, commands: dict[int, list[TrajectoryCommand]]) -> Tracks:
-    """The commanded state at each actual sample time: the newest command issued by then,
-    interpolated at t; samples where no command is in effect are left out."""
+def commanded(tracks: Tracks, commands: dict[int, list[TrajectoryCommand]],
+              latency: float = 0.0) -> Tracks:
+    """The commanded state at each actual sample time: the newest command in effect by
+    then (issued, plus the vehicle's command latency), interpolated at t; samples where no
+    command is in effect are left out."""
     out = {}
     for v, act in tracks.by_vehicle.items():
         cmds = sorted(commands.get(v, []), key=lambda c: (c.issued, c.seq))
         if not cmds:
             continue
         t_act = act[:, 0]
-        which = np.searchsorted([c.issued for c in cmds], t_act, side="right") - 1
+        which = np.searchsorted([c.issued + latency for c in cmds], t_act, side="right") - 1
         parts = []
         for k in np.unique(which[which >= 0]):
             c = cmds[k]
@@ -154,8 +156,9 @@ def metric(tracks: Tracks, mission: Mission) -> tuple[np.ndarray, np.ndarray]:
         if span == 0:
             continue
         cov.add_samples(chunk[:, 1], chunk[:, 2], chunk[:, 3])
-        t_out.append(t + span)
-        phi.append(cov.phi)
+        if cov.vehicle_time > 0:  # phi is undefined before any time inside U
+            t_out.append(t + span)
+            phi.append(cov.phi)
     return np.array(t_out), np.array(phi)
 
 
@@ -163,7 +166,7 @@ def write_outputs(messages, mission: Mission, out: Path, title: str = "") -> dic
     """Write every file of a mission into `out`; returns a small summary."""
     out.mkdir(parents=True, exist_ok=True)
     tracks, commands, status = collect(messages)
-    cmd = commanded(tracks, commands)
+    cmd = commanded(tracks, commands, mission.scenario.vehicle_sim.latency)
     _write_tracks(out / "trajectory.csv", tracks)
     _write_tracks(out / "commands.csv", cmd)
     t, phi = metric(tracks, mission)

@@ -30,6 +30,7 @@ class AtrSensor(Service):
         self.p_d = detection_probability(self.spec)
         self.rng = ctx.rng(self.role)
         self.pose: TruePose | None = None
+        self.stale = max(0.5, 3.0 / m.scenario.vehicle_sim.state_rate)  # s without a pose
         self.seq = 0
         ctx.bus.subscribe(ctx.keys.truth(ctx.ident), TruePose, self.on_pose)
 
@@ -43,6 +44,8 @@ class AtrSensor(Service):
     def look(self) -> None:
         p = self.pose
         if p is None or p.z <= 0.0:  # no pose yet, or on the ground
+            return
+        if self.ctx.clock.now() - p.t > self.stale:  # the vehicle is gone: nothing to see
             return
         found = look_detections(self.rng, p.x, p.y, self.radius, self.targets, self.p_d,
                                 self.spec)

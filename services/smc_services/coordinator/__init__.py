@@ -49,6 +49,7 @@ class Coordinator(Service):
         self.latest: dict[int, VehicleState] = {}
         self.beliefs: TargetBeliefs | None = None
         self._beliefs_dirty = False
+        self._bad_beliefs = 0
         self.mu0 = m.mu
         self.search = m.scenario.search
         self.replans = 0
@@ -91,7 +92,9 @@ class Coordinator(Service):
         self.latest[i] = st
 
     def on_beliefs(self, key: str, beliefs: TargetBeliefs) -> None:
-        if self.beliefs is None or beliefs.seq > self.beliefs.seq or beliefs.seq == 0:
+        last = self.beliefs
+        # newer by sequence, or a restarted fusion (its sequence starts again at 0)
+        if last is None or beliefs.seq > last.seq or (beliefs.seq == 0 and beliefs.t > last.t):
             self.beliefs = beliefs
             self._beliefs_dirty = True
 
@@ -103,10 +106,18 @@ class Coordinator(Service):
         m = self.ctx.mission
         comps = []
         for b in self.beliefs.tracks:
-            if b.weight > 0:
-                cov = np.array([[b.cov[0], b.cov[1]], [b.cov[1], b.cov[2]]])
+            if b.weight <= 0:
+                continue
+            cov = np.array([[b.cov[0], b.cov[1]], [b.cov[1], b.cov[2]]])
+            try:
+                np.linalg.cholesky(cov)  # a Gaussian needs a positive-definite covariance
                 comps.append((b.weight, gaussian_coefficients(m.basis, m.region, (b.x, b.y),
                                                               cov, m.grid)))
+            except (np.linalg.LinAlgError, ValueError) as e:
+                self._bad_beliefs += 1
+                if self._bad_beliefs == 1:
+                    self.ctx.log.warning("track %d left out of the prior: %s (further ones "
+                                         "only counted)", b.track, e)
         self.coverage.set_prior(adapted(self.mu0, self.search.w0, comps))
 
     # -- replanning -------------------------------------------------------------------------
@@ -138,13 +149,17 @@ class Coordinator(Service):
         state = PlanState(x, y, heading, speed, np.array([s.turn_rate for s in sts]))
         z = [self._layer(i) for i in ids]
         plan = self.planner.plan(state, self.coverage, z, t0=now)
-        e = self._every
+        # ~COMMAND_RATE samples per second, always with the plan's last one
+        n = len(plan.t)
+        keep = list(range(0, n, self._every))
+        if keep[-1] != n - 1:
+            keep.append(n - 1)
         for j, i in enumerate(ids):
             self.ctx.bus.publish(self.ctx.keys.command(i), TrajectoryCommand(
-                vehicle=i, seq=self.seq, issued=now, t=plan.t[::e].tolist(),
-                x=plan.x[::e, j].tolist(), y=plan.y[::e, j].tolist(),
-                heading=plan.heading[::e, j].tolist(), speed=plan.speed[::e, j].tolist(),
-                turn_rate=plan.turn_rate[::e, j].tolist(), z=z[j]))
+                vehicle=i, seq=self.seq, issued=now, t=plan.t[keep].tolist(),
+                x=plan.x[keep, j].tolist(), y=plan.y[keep, j].tolist(),
+                heading=plan.heading[keep, j].tolist(), speed=plan.speed[keep, j].tolist(),
+                turn_rate=plan.turn_rate[keep, j].tolist(), z=z[j]))
         self.seq += 1
         self.replans += 1
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import math
 from collections import deque
 from collections.abc import Callable
 
@@ -163,6 +164,7 @@ class SimClock(Clock):
             raise ValueError("timer period must be positive")
         timer = Timer()
         start = self.sim.t + period if first is None else first
+        k0 = max(0, math.ceil((self.sim.t - start) / period - 1e-9))  # skip ticks in the past
 
         def fire(k: int) -> None:
             if timer.cancelled or self.closed:
@@ -171,7 +173,7 @@ class SimClock(Clock):
             # times as start + k * period: no accumulated rounding drift
             self.sim.schedule(start + (k + 1) * period, fire, k + 1)
 
-        self.sim.schedule(start, fire, 0)
+        self.sim.schedule(start + k0 * period, fire, k0)
         return timer
 
     def call_at(self, t: float, callback) -> Timer:
