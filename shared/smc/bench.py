@@ -217,6 +217,21 @@ def _latency_receiver(endpoint: str, base: float, n: int, out: str) -> int:
     return 0
 
 
+def _evaluation_short(seeds: int = 6) -> None:
+    """A short version of `smc bench search` and `smc bench coverage` (docs/results.md
+    has the full ones): a minute or two on two cores."""
+    from smc import experiments as ex
+
+    print(f"== evaluation, short ({seeds} seeds per cell; docs/results.md for 200) ==")
+    t0 = time.perf_counter()
+    jobs = [ex.Job(se, st, 1, seed) for se in ex.SETTINGS for st in ex.STRATEGIES
+            for seed in range(seeds)]
+    print(ex.summary_markdown(ex.summary(ex.run_all(jobs, progress=False))), end="")
+    res = ex.run_coverage(vehicles=(1, 4), duration=300.0, progress=False)
+    print(ex.coverage_markdown(res), end="")
+    print(f"({time.perf_counter() - t0:.0f} s)")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="smc.bench", description=__doc__.split("\n\n")[0])
     p.add_argument("--latency-receiver", nargs=4, help=argparse.SUPPRESS)
@@ -242,6 +257,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"one replan (N = 8, horizon 5 s at dt 0.05 s): {replan_ms(8):.2f} ms")
     if args.skip_runtime:
         return 0
+    _evaluation_short()
     print("== distributed runtime (4 vehicles, 600 s of mission, bimodal) ==")
     rtf, rtf_files = sim_rtf()
     print(f"smc sim (services, in-process bus): {rtf:5.0f}x real time "

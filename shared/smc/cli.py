@@ -70,6 +70,26 @@ def _parser() -> argparse.ArgumentParser:
                     help="wall seconds to wait for every service (default 300)")
     st.set_defaults(func=_cmd_start)
 
+    b = sub.add_parser("bench", help="evaluation: seeded Monte-Carlo of search strategies")
+    bsub = b.add_subparsers(dest="bench", required=True)
+    bs = bsub.add_parser("search", help="time to find every target, per setting and strategy")
+    bs.add_argument("--seeds", type=_positive_int, default=20)
+    bs.add_argument("--strategies", default="smc,lawnmower,random")
+    bs.add_argument("--settings", default="perfect,nominal,radius,foliage")
+    bs.add_argument("--vehicles", type=_positive_int, default=1)
+    bs.add_argument("--workers", type=_positive_int, help="processes (default: all cores)")
+    bs.add_argument("--out", required=True, type=Path)
+    bs.add_argument("--quiet", action="store_true")
+    bs.set_defaults(func=_cmd_bench_search)
+    bc = bsub.add_parser("coverage", help="phi(t) and its decay for each strategy")
+    bc.add_argument("--vehicles", default="1,4,8")
+    bc.add_argument("--strategies", default="smc,lawnmower,random")
+    bc.add_argument("--duration", type=_positive_float, default=600.0)
+    bc.add_argument("--workers", type=_positive_int)
+    bc.add_argument("--out", required=True, type=Path)
+    bc.add_argument("--quiet", action="store_true")
+    bc.set_defaults(func=_cmd_bench_coverage)
+
     sv = sub.add_parser("service", help="run one service over Zenoh")
     sv.add_argument("name", choices=SERVICES)
     from smc.runtime.node import add_arguments
@@ -88,6 +108,8 @@ def _mission_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=_positive_float, help="mission time [s] (default T_f)")
     p.add_argument("--seed", type=int, help="seed (default: the scenario's)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--strategy", choices=["smc", "lawnmower", "random"],
+                   help="how the coordinator steers (default: the scenario's)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -127,8 +149,9 @@ def _bar(total: float, desc: str, quiet: bool):
 
 def _cmd_sim(args) -> int:
     from smc.mission import Mission
+    from smc.runtime.launcher import effective
 
-    sc = scenarios.load(args.scenario)
+    sc = effective(scenarios.load(args.scenario), strategy=args.strategy)
     mission = Mission.from_scenario(sc, vehicles=args.vehicles, duration=args.duration,
                                     seed=args.seed, model=args.model)
     out: Path = args.out
@@ -146,6 +169,8 @@ def _cmd_sim(args) -> int:
     bar.close()
     phi = summary["phi"]
     kind = "ideal model" if args.ideal else "services, in-process"
+    if sc.coordinator.strategy != "smc":
+        kind += f", {sc.coordinator.strategy}"
     print(f"{sc.name}: {mission.n_vehicles} vehicle(s), {mission.model.label}, {kind}; "
           f"{mission.duration:g} s of mission in {wall:.1f} s "
           f"({mission.duration / wall:.0f}x real time); phi {phi[0]:.3g} -> {phi[-1]:.3g}"
@@ -231,7 +256,7 @@ def _cmd_run(args) -> int:
     try:
         launch = launcher.run(sc, out, vehicles=args.vehicles, speed=args.speed,
                               duration=duration, seed=args.seed, mission=mission_name,
-                              progress=progress, stop_event=stop)
+                              progress=progress, stop_event=stop, strategy=args.strategy)
     except launcher.LaunchError as e:
         bar.close()
         print(f"smc: error: {e}", file=sys.stderr)
@@ -292,6 +317,52 @@ def _cmd_start(args) -> int:
                       flush=True)
     finally:
         station.close()
+    return 0
+
+
+def _choices(text: str, allowed, what: str) -> list[str]:
+    items = [x.strip() for x in text.split(",") if x.strip()]
+    bad = [x for x in items if x not in allowed]
+    if bad or not items:
+        raise SystemExit(f"smc: error: {what}: {', '.join(bad) or 'none given'}; expected "
+                         f"some of {', '.join(allowed)}")
+    return items
+
+
+def _cmd_bench_search(args) -> int:
+    from smc import experiments as ex
+
+    strategies = _choices(args.strategies, ex.STRATEGIES, "--strategies")
+    settings = _choices(args.settings, ex.SETTINGS, "--settings")
+    jobs = [ex.Job(se, st, args.vehicles, seed) for se in settings for st in strategies
+            for seed in range(args.seeds)]
+    args.out.mkdir(parents=True, exist_ok=True)
+    wall = time.perf_counter()
+    rows = ex.run_all(jobs, workers=args.workers, progress=not args.quiet)
+    ex.write_csv(args.out / "search.csv", rows)
+    table = ex.summary_markdown(ex.summary(rows))
+    (args.out / "summary.md").write_text(table)
+    ex.cdf_figure(args.out / "search_cdf.png", rows)
+    print(table)
+    print(f"{len(jobs)} missions in {time.perf_counter() - wall:.0f} s; wrote "
+          f"{args.out}/search.csv, summary.md, search_cdf.png")
+    return 0
+
+
+def _cmd_bench_coverage(args) -> int:
+    from smc import experiments as ex
+
+    strategies = _choices(args.strategies, ex.STRATEGIES, "--strategies")
+    vehicles = [int(v) for v in _choices(args.vehicles, [str(i) for i in range(1, 65)],
+                                         "--vehicles")]
+    args.out.mkdir(parents=True, exist_ok=True)
+    results = ex.run_coverage(vehicles, strategies, args.duration, workers=args.workers,
+                              progress=not args.quiet)
+    table = ex.coverage_markdown(results)
+    (args.out / "coverage.md").write_text(table)
+    ex.coverage_figure(args.out / "coverage.png", results)
+    print(table)
+    print(f"wrote {args.out}/coverage.md, coverage.png")
     return 0
 
 

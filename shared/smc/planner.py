@@ -55,9 +55,10 @@ class Planner:
         self._ih = 1.0 / np.sqrt(np.where(basis.k == 0, 1.0, 0.5))  # 1/h_k = ih[k1] ih[k2]
 
     def plan(self, state: VehicleState, coverage: CoverageState, altitudes,
-             n_steps: int | None = None, t0: float | None = None) -> Plan:
+             n_steps: int | None = None, t0: float | None = None, ids=None) -> Plan:
         """Roll the model forward under SMC from `state` at mission time t0 (default: the
-        coverage state's time), on a copy of the coverage state."""
+        coverage state's time), on a copy of the coverage state. (ids: the vehicles' ids,
+        which SMC does not need: the coverage state is shared.)"""
         n = self.n_steps if n_steps is None else int(n_steps)
         S = coverage.S.copy()
         kernel_state = self.initial_state(state)

@@ -236,8 +236,14 @@ class SensorSpec(_Spec):
     position_noise: float = 25.0  # standard deviation of the measured position: Q_s = s^2 I
     p_class_correct: float = 0.8  # the observed class is right with this probability
     false_alarm_rate: float = 0.0  # mean false alarms per look (Poisson, uniform in view)
+    # The camera's true footprint as a fraction of `radius`, unknown to fusion and the
+    # planners, which assume `radius` (evaluation: terrain and sensor uncertainty).
+    actual_radius_fraction: float = 1.0
 
     def __post_init__(self) -> None:
+        if not 0 < self.actual_radius_fraction <= 10:
+            raise ValueError("actual_radius_fraction: expected a positive fraction, got "
+                             f"{self.actual_radius_fraction}")
         for name in ("radius", "look_rate", "position_noise"):
             val = getattr(self, name)
             if not (val > 0 and math.isfinite(val)):
@@ -305,6 +311,7 @@ class SearchSpec(_Spec):
 
 
 class CoordinatorSpec(_Spec):
+    strategy: Literal["smc", "lawnmower", "random"] = "smc"  # how the vehicles are steered
     stale_timeout: float = 2.0  # drop a vehicle from planning after this long silent [s]
 
     def __post_init__(self) -> None:

@@ -47,10 +47,10 @@ class AtrSensor(Service):
             return
         if self.ctx.clock.now() - p.t > self.stale:  # the vehicle is gone: nothing to see
             return
-        found = look_detections(self.rng, p.x, p.y, self.radius, self.targets, self.p_d,
-                                self.spec)
+        found = look_detections(self.rng, p.x, p.y, self.radius * self.spec.actual_radius_fraction,
+                                self.targets, self.p_d, self.spec)
         self.ctx.bus.publish(self.ctx.keys.look(self.ctx.ident), Look(
             vehicle=self.ctx.ident, seq=self.seq, t=self.ctx.clock.now(), x=p.x, y=p.y,
-            radius=self.radius,
+            radius=self.radius,  # what the system believes; the truth may be smaller
             detections=[Detection(x=x, y=y, adversarial=a) for x, y, a in found]))
         self.seq += 1

@@ -6,7 +6,8 @@
     publishes   smc/<m>/vehicle/<id>/command     TrajectoryCommand (eq. 33), every replan
                 smc/<m>/coordinator/status       MissionStatus: phi, live vehicles, layers
     parameters  [mission] replan_period, horizon, dt; [vehicles] model and limits, altitude
-                band; [coordinator] stale_timeout; [search] w0, adapt
+                band; [coordinator] strategy (smc | lawnmower | random), stale_timeout;
+                [search] w0, adapt
 
 Each state report is a sample of the coverage C_t (eq. 1) standing for the time until the
 vehicle's next report. A vehicle whose liveliness token vanishes is dropped at once; one
@@ -40,7 +41,8 @@ class Coordinator(Service):
     def __init__(self, ctx: Context):
         super().__init__(ctx)
         m = ctx.mission
-        self.planner = Planner(m.basis, m.region, m.model, m.limits, m.horizon, m.dt)
+        self.strategy = m.scenario.coordinator.strategy
+        self.planner = make_planner(m)
         self.planner.warm_up()
         self.coverage = CoverageState(m.basis, m.region, m.mu)
         self.layers = {i: float(z) for i, z in enumerate(m.altitudes)}
@@ -101,7 +103,7 @@ class Coordinator(Service):
     def _adapt_prior(self) -> None:
         """mu_t of eq. 28 from the initial prior and the beliefs' weighted Gaussians."""
         self._beliefs_dirty = False
-        if not self.search.adapt:
+        if not self.search.adapt or self.strategy != "smc":
             return
         m = self.ctx.mission
         comps = []
@@ -148,7 +150,7 @@ class Coordinator(Service):
         y = np.array([s.y for s in sts]) + speed * np.sin(heading) * lag
         state = PlanState(x, y, heading, speed, np.array([s.turn_rate for s in sts]))
         z = [self._layer(i) for i in ids]
-        plan = self.planner.plan(state, self.coverage, z, t0=now)
+        plan = self.planner.plan(state, self.coverage, z, t0=now, ids=ids)
         # ~COMMAND_RATE samples per second, always with the plan's last one
         n = len(plan.t)
         keep = list(range(0, n, self._every))
@@ -167,6 +169,19 @@ class Coordinator(Service):
         if i not in self.layers:  # a vehicle the scenario did not list: reuse layers in turn
             self.layers[i] = list(self.layers.values())[i % len(self.layers)]
         return self.layers[i]
+
+
+def make_planner(m):
+    """The scenario's strategy: SMC (sec. II-III), or a baseline (smc.baselines)."""
+    from smc.baselines import LawnmowerPlanner, RandomBilliardPlanner
+
+    strategy = m.scenario.coordinator.strategy
+    if strategy == "lawnmower":
+        return LawnmowerPlanner(m.region, m.limits, m.scenario.sensor.radius, m.n_vehicles,
+                                m.horizon, m.dt)
+    if strategy == "random":
+        return RandomBilliardPlanner(m.region, m.limits, m.horizon, m.dt, m.seed)
+    return Planner(m.basis, m.region, m.model, m.limits, m.horizon, m.dt)
 
 
 def _finite_or_none(v: float) -> float | None:

@@ -213,9 +213,10 @@ class Mission:
 
     def __init__(self, sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None,
                  speed: float = 1.0, duration: float | None = None, seed: int | None = None,
-                 mission: str = "default", env: dict | None = None):
+                 mission: str = "default", env: dict | None = None,
+                 strategy: str | None = None):
         out.mkdir(parents=True, exist_ok=True)
-        eff = effective(sc, vehicles=vehicles, seed=seed)
+        eff = effective(sc, vehicles=vehicles, seed=seed, strategy=strategy)
         scenario_path = out / "scenario.toml"
         scenario_path.write_bytes(scenarios.dumps(eff))
         self.scenario = eff
@@ -304,7 +305,8 @@ class Mission:
 
 def run(sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None, speed: float = 1.0,
         duration: float | None = None, seed: int | None = None, mission: str = "default",
-        progress=None, stop_event: threading.Event | None = None) -> Launch:
+        progress=None, stop_event: threading.Event | None = None,
+        strategy: str | None = None) -> Launch:
     """Run a whole mission over Zenoh; returns when it is over (or stop_event is set).
 
     progress(t, status) is called as the mission goes. Raises LaunchError if a service
@@ -312,7 +314,7 @@ def run(sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None, speed
     """
     stop_event = stop_event or threading.Event()
     with Mission(sc, out, vehicles=vehicles, speed=speed, duration=duration, seed=seed,
-                 mission=mission) as m:
+                 mission=mission, strategy=strategy) as m:
         m.start_router()
         m.open_session()
         m.start_services()
@@ -331,14 +333,16 @@ def _check(launch: Launch) -> None:
 
 
 def effective(sc: scenarios.Scenario, *, vehicles: int | None = None,
-              seed: int | None = None) -> scenarios.Scenario:
+              seed: int | None = None, strategy: str | None = None) -> scenarios.Scenario:
     """The scenario with command-line overrides applied: what every process reads."""
     import msgspec
 
     rep = msgspec.structs.replace
-    v, m = sc.vehicles, sc.mission
+    v, m, c = sc.vehicles, sc.mission, sc.coordinator
     if vehicles is not None:
         v = rep(v, count=vehicles, start=v.start[:vehicles])
     if seed is not None:
         m = rep(m, seed=seed)
-    return rep(sc, vehicles=v, mission=m)
+    if strategy is not None:
+        c = rep(c, strategy=strategy)
+    return rep(sc, vehicles=v, mission=m, coordinator=c)

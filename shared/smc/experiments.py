@@ -1,0 +1,267 @@
+"""Seeded Monte-Carlo comparison of search strategies (`smc bench search`).
+
+Every mission is the real services on the in-process bus, as `smc sim` runs them; only the
+coordinator's strategy and the sensor setting change. Settings (all from `search`):
+
+- perfect: p_d = 1, classes always right, no false alarms, 1 ft position noise;
+- nominal: the paper's sensor (p_d = 0.7, Q_s = 25^2 I) with 0.01 false alarms per look;
+- radius: nominal, and the camera's true footprint drawn per mission between 40 % and
+  100 % of the 25 ft the planners and fusion assume;
+- foliage: nominal, with foliage over about 30 % of the region where p_d = 0.3.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import msgspec
+import numpy as np
+
+from smc import scenario as scenarios
+
+SETTINGS = ("perfect", "nominal", "radius", "foliage")
+STRATEGIES = ("smc", "lawnmower", "random")
+HEADER = ["setting", "strategy", "vehicles", "seed", "time_all_confirmed", "found_all",
+          "false_confirmations"]
+FOLIAGE = [  # about 30 % of the 200 ft x 200 ft region
+    [(10.0, 120.0), (80.0, 120.0), (80.0, 190.0), (10.0, 190.0)],
+    [(120.0, 20.0), (190.0, 20.0), (190.0, 90.0), (120.0, 90.0)],
+    [(70.0, 60.0), (110.0, 60.0), (110.0, 110.0), (70.0, 110.0)],
+]
+
+
+def setting_scenario(base: scenarios.Scenario, setting: str, seed: int,
+                     strategy: str) -> scenarios.Scenario:
+    """The search scenario for one cell of the table and one seed."""
+    rep = msgspec.structs.replace
+    s = base.sensor
+    if setting == "perfect":
+        s = rep(s, p_detect=1.0, p_class_correct=1.0, false_alarm_rate=0.0,
+                position_noise=1.0)
+    elif setting == "radius":
+        frac = float(np.random.default_rng([seed, 0x7AD]).uniform(0.4, 1.0))
+        s = rep(s, actual_radius_fraction=frac)
+    elif setting == "foliage":
+        s = rep(s, p_detect_zones=[scenarios.DetectZoneSpec(polygon=p, p_detect=0.3,
+                                                            name="foliage") for p in FOLIAGE])
+    elif setting != "nominal":
+        raise ValueError(f"unknown setting {setting!r}; expected one of {SETTINGS}")
+    return rep(base, sensor=s, coordinator=rep(base.coordinator, strategy=strategy),
+               mission=rep(base.mission, seed=seed))
+
+
+@dataclass(frozen=True)
+class Job:
+    setting: str
+    strategy: str
+    vehicles: int
+    seed: int
+    scenario: str = "search"
+
+
+def run_job(job: Job) -> dict:
+    """One mission, scored (smc.evaluation)."""
+    from smc.evaluation import score
+    from smc.messages import TargetBeliefs
+    from smc.mission import Mission
+    from smc.runtime.simulated import build
+    from smc.targets import ground_truth
+
+    sc = setting_scenario(scenarios.load(job.scenario), job.setting, job.seed, job.strategy)
+    m = Mission.from_scenario(sc, vehicles=job.vehicles, seed=job.seed)
+    sm = build(m)
+    sm.run_until(m.duration)
+    beliefs = [msg for _, _, msg in sm.sink.messages if isinstance(msg, TargetBeliefs)]
+    s = score(beliefs, ground_truth(sc, m.region, job.seed), sc.sensor.radius)
+    return {"setting": job.setting, "strategy": job.strategy, "vehicles": job.vehicles,
+            "seed": job.seed,
+            "time_all_confirmed": "" if s.time_all_confirmed is None
+            else f"{s.time_all_confirmed:.1f}",
+            "found_all": int(s.found_all), "false_confirmations": s.false_confirmations}
+
+
+def run_all(jobs: list[Job], workers: int | None = None, progress: bool = True) -> list[dict]:
+    """Every job on all cores, with a progress bar; rows in the jobs' order."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from tqdm import tqdm
+
+    workers = workers or os.cpu_count() or 1
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        rows = list(tqdm(pool.map(run_job, jobs, chunksize=2), total=len(jobs),
+                         desc="missions", disable=not progress, dynamic_ncols=True))
+    return rows
+
+
+def write_csv(path: Path, rows: Iterable[dict]) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=HEADER)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def read_csv(path: Path) -> list[dict]:
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def summary(rows: list[dict], t_f: float = 600.0) -> list[dict]:
+    """Per (setting, strategy, vehicles): median and quartiles of the time until every
+    target is confirmed and classified (missions that never get there count as later than
+    T_f, so the quartiles are of all missions), the fraction that get there by T_f, false
+    confirmations."""
+    cells: dict[tuple, list[dict]] = {}
+    for r in rows:
+        cells.setdefault((r["setting"], r["strategy"], int(r["vehicles"])), []).append(r)
+    out = []
+    for (setting, strategy, n), rs in cells.items():
+        t = np.array([float(r["time_all_confirmed"]) if r["time_all_confirmed"] != ""
+                      else np.inf for r in rs])
+        q1, med, q3 = np.percentile(t, [25, 50, 75], method="lower")
+        out.append({"setting": setting, "strategy": strategy, "vehicles": n,
+                    "missions": len(rs), "q1": q1, "median": med, "q3": q3,
+                    "found_all": float(np.mean(np.isfinite(t))),
+                    "false_confirmations": sum(int(r["false_confirmations"]) for r in rs)})
+    order = {s: i for i, s in enumerate(SETTINGS)}
+    sorder = {s: i for i, s in enumerate(STRATEGIES)}
+    out.sort(key=lambda c: (order.get(c["setting"], 99), c["vehicles"],
+                            sorder.get(c["strategy"], 99)))
+    return out
+
+
+def summary_markdown(cells: list[dict]) -> str:
+    def fmt(x):
+        return "> T_f" if not np.isfinite(x) else f"{x:.0f}"
+
+    lines = ["| setting | vehicles | strategy | missions | time to all (s): median [q1, q3] "
+             "| all found by T_f | false confirmations |",
+             "|---|---|---|---|---|---|---|"]
+    for c in cells:
+        lines.append(f"| {c['setting']} | {c['vehicles']} | {c['strategy']} | {c['missions']} "
+                     f"| {fmt(c['median'])} [{fmt(c['q1'])}, {fmt(c['q3'])}] "
+                     f"| {100 * c['found_all']:.0f} % | {c['false_confirmations']} |")
+    return "\n".join(lines) + "\n"
+
+
+def cdf_figure(path: Path, rows: list[dict], t_f: float = 600.0) -> None:
+    """Fraction of missions with every target found by time t, per setting and strategy."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    settings = [s for s in SETTINGS if any(r["setting"] == s for r in rows)]
+    fig, axes = plt.subplots(1, len(settings), figsize=(4.2 * len(settings), 3.8),
+                             squeeze=False, sharey=True)
+    colours = {"smc": "tab:green", "lawnmower": "tab:blue", "random": "tab:orange"}
+    for ax, setting in zip(axes[0], settings, strict=True):
+        for strategy in STRATEGIES:
+            rs = [r for r in rows if r["setting"] == setting and r["strategy"] == strategy]
+            if not rs:
+                continue
+            t = np.sort([float(r["time_all_confirmed"]) for r in rs
+                         if r["time_all_confirmed"] != ""])
+            frac = np.arange(1, len(t) + 1) / len(rs)
+            ax.step(np.concatenate([[0], t, [t_f]]),
+                    np.concatenate([[0], frac, [frac[-1] if len(frac) else 0]]),
+                    where="post", color=colours[strategy], label=strategy)
+        ax.set_title(setting)
+        ax.set_xlabel("mission time t [s]")
+        ax.set_xlim(0, t_f)
+        ax.grid(True, alpha=0.3)
+    axes[0][0].set_ylabel("missions with every target found")
+    axes[0][0].legend(loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# -- coverage ------------------------------------------------------------------------------
+COVERAGE_SCENARIOS = ("uniform", "bimodal", "nonconvex")
+
+
+def coverage_job(args: tuple) -> dict:
+    """phi(t) of one coverage mission (services on the in-process bus), from the actual
+    trajectories, and its log-log decay slope over [T_f/10, T_f]."""
+    from smc.export import collect, metric
+    from smc.mission import Mission
+    from smc.runtime.simulated import build
+
+    name, strategy, vehicles, duration, seed = args
+    sc = scenarios.load(name)
+    sc = msgspec.structs.replace(sc, coordinator=msgspec.structs.replace(
+        sc.coordinator, strategy=strategy))
+    m = Mission.from_scenario(sc, vehicles=vehicles, duration=duration, seed=seed)
+    sm = build(m)
+    sm.run_until(duration)
+    tracks, _, _ = collect(sm.sink.messages)
+    t, phi = metric(tracks, m)
+    return {"scenario": name, "strategy": strategy, "vehicles": vehicles, "t": t,
+            "phi": phi, "slope": decay_slope(t, phi, duration)}
+
+
+def decay_slope(t: np.ndarray, phi: np.ndarray, t_f: float) -> float:
+    """Least-squares slope of log phi against log t over [t_f / 10, t_f]."""
+    ok = (t >= t_f / 10) & (t <= t_f) & (phi > 0)
+    if ok.sum() < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(t[ok]), np.log(phi[ok]), 1)[0])
+
+
+def run_coverage(vehicles=(1, 4, 8), strategies=STRATEGIES, duration: float = 600.0,
+                 seed: int = 0, workers: int | None = None, progress: bool = True):
+    from concurrent.futures import ProcessPoolExecutor
+
+    from tqdm import tqdm
+
+    jobs = [(s, st, n, duration, seed) for s in COVERAGE_SCENARIOS for n in vehicles
+            for st in strategies]
+    with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
+        return list(tqdm(pool.map(coverage_job, jobs), total=len(jobs), desc="missions",
+                         disable=not progress, dynamic_ncols=True))
+
+
+def coverage_markdown(results: list[dict]) -> str:
+    lines = ["| scenario | vehicles | strategy | phi at T_f/10 | phi at T_f | decay slope |",
+             "|---|---|---|---|---|---|"]
+    for r in results:
+        t, phi = r["t"], r["phi"]
+        p10 = phi[np.searchsorted(t, t[-1] / 10)] if len(t) else float("nan")
+        lines.append(f"| {r['scenario']} | {r['vehicles']} | {r['strategy']} | {p10:.4f} | "
+                     f"{phi[-1]:.4f} | {r['slope']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def coverage_figure(path: Path, results: list[dict]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [s for s in COVERAGE_SCENARIOS if any(r["scenario"] == s for r in results)]
+    ns = sorted({r["vehicles"] for r in results})
+    fig, axes = plt.subplots(len(names), len(ns), figsize=(4 * len(ns), 3.2 * len(names)),
+                             squeeze=False, sharex=True, sharey=True)
+    colours = {"smc": "tab:green", "lawnmower": "tab:blue", "random": "tab:orange"}
+    for r in results:
+        ax = axes[names.index(r["scenario"])][ns.index(r["vehicles"])]
+        ok = r["phi"] > 0
+        ax.loglog(r["t"][ok], r["phi"][ok], color=colours.get(r["strategy"]),
+                  label=f"{r['strategy']} ({r['slope']:.2f})")
+    for i, name in enumerate(names):
+        for j, n in enumerate(ns):
+            ax = axes[i][j]
+            ax.set_title(f"{name}, {n} vehicle{'s' if n > 1 else ''}", fontsize=10)
+            ax.grid(True, which="both", alpha=0.25)
+            ax.legend(fontsize=7, loc="lower left")
+            if i == len(names) - 1:
+                ax.set_xlabel("t [s]")
+            if j == 0:
+                ax.set_ylabel("phi")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
