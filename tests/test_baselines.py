@@ -19,7 +19,7 @@ from smc.vehicles import Limits, VehicleState
 REGION = Region(0.0, 200.0, 0.0, 200.0)
 
 
-@pytest.mark.parametrize("n", [1, 2, 4])
+@pytest.mark.parametrize("n", [1, 2, 4, 8])
 def test_lawnmower_lanes_cover_the_region_and_are_flyable(n):
     lim = Limits()
     paths = [_lawnmower_path(REGION, lim, 25.0, j, n, 0.05) for j in range(n)]

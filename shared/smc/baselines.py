@@ -4,8 +4,9 @@ planner so the coordinator, vehicles, sensors and fusion are the same for all th
 
 Lawnmower: lanes along x spaced 2R (the nominal footprint's width), ends joined by
 half-circle turns of radius R flown at the speed the turn-rate limit allows, so the
-vehicle can fly them; the lanes are split into contiguous blocks, one per vehicle, and
-each block is flown forth and back until T_f. Random billiard: straight legs at v_max;
+vehicle can fly them; the lanes are split into contiguous blocks, one per vehicle (shared in
+turn when there are more vehicles than 2-lane blocks), and each block is flown forth and
+back until T_f. Random billiard: straight legs at v_max;
 at the boundary a new heading drawn uniformly among those pointing back inside, turned to
 at the maximum yaw rate.
 """
@@ -71,9 +72,10 @@ def _lawnmower_path(region: Region, limits: Limits, radius: float, j: int, n: in
     spacing = 2.0 * radius
     n_lanes = max(2, int(math.ceil(region.height / spacing)))
     ys = region.y_min + region.height * (np.arange(n_lanes) + 0.5) / n_lanes
-    blocks = np.array_split(np.arange(n_lanes), n)
-    lanes = blocks[j] if len(blocks[j]) >= 2 else np.array(
-        [blocks[j][0], blocks[j][0] + (1 if blocks[j][0] + 1 < n_lanes else -1)])
+    # one block of at least 2 lanes per vehicle; with more vehicles than that, vehicles
+    # share blocks in turn (each joins its block's cycle where it is)
+    n_blocks = max(1, min(n, n_lanes // 2))
+    lanes = np.array_split(np.arange(n_lanes), n_blocks)[j % n_blocks]
     r_turn = 0.5 * abs(ys[1] - ys[0])
     v_lane = limits.v_max
     v_turn = max(limits.v_min, min(limits.v_max, limits.w_max * r_turn))
