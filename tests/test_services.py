@@ -202,3 +202,14 @@ def test_odd_beliefs_do_not_cost_the_coordinator_its_replans(bimodal2):
     sm.run_until(10.0)
     late = [s for s in statuses(sm) if s.t > 6.0]
     assert len(late) >= 3 and late[-1].replans > 8
+
+
+def test_a_command_already_over_never_replaces_the_active_one():
+    sim, vs, ground, gclock, keys, truth, states = one_vehicle()
+    gclock.every(1.0, lambda: ground.publish(
+        keys.command(0), line_command(sim.t, 20.0 + 8.0 * sim.t, 20.0, seq=int(sim.t))),
+        first=0.0)
+    sim.run_until(10.0)
+    ground.publish(keys.command(0), line_command(1.0, 0.0, 0.0, seq=999))  # t in [1, 6]
+    sim.run_until(12.0)
+    assert vs.rejected == 1 and states[-1].mode == "tracking"

@@ -71,10 +71,10 @@ class VehicleSim(Service):
         self.ctx.clock.every(1.0 / self.spec.state_rate, self.tick)
 
     def on_command(self, key: str, cmd: TrajectoryCommand) -> None:
-        if cmd.vehicle != self.ctx.ident:
-            self.rejected += 1
-            return
         now = self.ctx.clock.now()
+        if cmd.vehicle != self.ctx.ident or cmd.t[-1] < now:
+            self.rejected += 1  # another vehicle's, or already over: never replaces ours
+            return
         ref = ap.command_reference(cmd.t, cmd.x, cmd.y, cmd.heading, cmd.speed, cmd.turn_rate)
         self.pending.append((now + self.spec.latency, ref, cmd.z))
         self.last_rx = now
