@@ -38,7 +38,7 @@ class AtrSensor(Service):
         self.ctx.clock.every(1.0 / self.spec.look_rate, self.look)
 
     def on_pose(self, key: str, pose: TruePose) -> None:
-        if pose.vehicle == self.ctx.ident:
+        if pose.vehicle == self.ctx.ident and (self.pose is None or pose.t >= self.pose.t):
             self.pose = pose
 
     def look(self) -> None:

@@ -56,6 +56,7 @@ class VehicleSim(Service):
         self.pending: deque = deque()  # (activation time, reference arrays, z)
         self.active = None
         self.last_rx: float | None = None
+        self.last_issued = -1.0
         self.rejected = 0
         self._last_heading = h
         self._empty = np.zeros(2)
@@ -72,9 +73,12 @@ class VehicleSim(Service):
 
     def on_command(self, key: str, cmd: TrajectoryCommand) -> None:
         now = self.ctx.clock.now()
-        if cmd.vehicle != self.ctx.ident or cmd.t[-1] < now:
-            self.rejected += 1  # another vehicle's, or already over: never replaces ours
+        if cmd.vehicle != self.ctx.ident or cmd.t[-1] < now or cmd.issued <= self.last_issued:
+            # another vehicle's, already over, or older than one we have (a reordering
+            # network): it never replaces the command in effect
+            self.rejected += 1
             return
+        self.last_issued = cmd.issued
         ref = ap.command_reference(cmd.t, cmd.x, cmd.y, cmd.heading, cmd.speed, cmd.turn_rate)
         self.pending.append((now + self.spec.latency, ref, cmd.z))
         self.last_rx = now

@@ -3,6 +3,8 @@ code in one process, with configurable message delay, jitter and loss.
 
 Events (timer firings, message deliveries) are ordered by (mission time, sequence number),
 so a run is a pure function of its seed: a failing seed is a bug report anyone can replay.
+Delay, jitter and loss apply to every key but the sim-only ones (`smc/<m>/sim/...`, the true
+pose a vehicle's own camera sees): those model the physical world, not a radio link.
 """
 
 from __future__ import annotations
@@ -73,7 +75,12 @@ class Simulation:
         if routes is None:
             routes = [s for s in self._subs if key_matches(s[0], key)]
             self._route_cache[key] = routes
+        parts = key.split("/", 3)
+        physical = len(parts) > 2 and parts[2] == "sim"  # smc/<m>/sim/...: the world itself
         for _, kind, handler, bus in routes:
+            if physical:
+                self.schedule(self.t, self._deliver, bus, key, data, kind, handler)
+                continue
             if self.loss and self._rng.random() < self.loss:
                 self.dropped += 1
                 continue
