@@ -128,3 +128,22 @@ def test_killed_recorder_loses_at_most_a_second(tmp_path):
     assert lost_wall <= 1.0, (t_kill, t_last)
     assert len(messages) > 500
     assert np.isfinite(t_last)
+
+
+def test_search_runs_over_zenoh_too(tmp_path, reap):
+    out = tmp_path / "search"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "smc.cli", "run", "search", "--speed", "20", "--duration",
+         "60", "--out", str(out), "--quiet"], stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    reap.append(p)
+    stdout, stderr = p.communicate(timeout=240)
+    assert p.returncode == 0, stderr
+    assert (out / "targets.csv").read_text().startswith(
+        "t,track,x,y,cov_trace,p_detect,p_adversarial,status\n")
+    truth = (out / "truth.csv").read_text().splitlines()
+    assert truth[0] == "target,x,y,adversarial" and len(truth) == 5
+    assert (out / "search.png").stat().st_size > 10000
+    _, messages = read_mcap(out / "mission.mcap")
+    looks = [m for _, _, m in messages if type(m).__name__ == "Look"]
+    assert len(looks) >= 50  # one a second, empty ones included
