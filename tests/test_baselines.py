@@ -95,6 +95,9 @@ def test_settings_change_only_what_they_say():
     assert radius[0].coordinator.strategy == "lawnmower"
     foliage = ex.setting_scenario(base, "foliage", 0, "smc")
     assert len(foliage.sensor.p_detect_zones) == 3
+    lossy = ex.setting_scenario(base, "loss30", 0, "smc")
+    assert lossy.network.loss == 0.3 and lossy.sensor == base.sensor
+    assert ex.setting_scenario(base, "jitter1s", 0, "smc").network.jitter == 1.0
     with pytest.raises(ValueError):
         ex.setting_scenario(base, "fog", 0, "smc")
 

@@ -333,7 +333,7 @@ def _cmd_bench_search(args) -> int:
     from smc import experiments as ex
 
     strategies = _choices(args.strategies, ex.STRATEGIES, "--strategies")
-    settings = _choices(args.settings, ex.SETTINGS, "--settings")
+    settings = _choices(args.settings, ex.SETTINGS + tuple(ex.FAULTS), "--settings")
     jobs = [ex.Job(se, st, args.vehicles, seed) for se in settings for st in strategies
             for seed in range(args.seeds)]
     args.out.mkdir(parents=True, exist_ok=True)

@@ -7,7 +7,9 @@ coordinator's strategy and the sensor setting change. Settings (all from `search
 - nominal: the paper's sensor (p_d = 0.7, Q_s = 25^2 I) with 0.01 false alarms per look;
 - radius: nominal, and the camera's true footprint drawn per mission between 40 % and
   100 % of the 25 ft the planners and fusion assume;
-- foliage: nominal, with foliage over about 30 % of the region where p_d = 0.3.
+- foliage: nominal, with foliage over about 30 % of the region where p_d = 0.3;
+- loss10, loss30, jitter1s: nominal over a faulty network (10 % or 30 % of messages lost,
+  or each delayed by up to 1 s), on every link but the simulated world's own.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ import numpy as np
 from smc import scenario as scenarios
 
 SETTINGS = ("perfect", "nominal", "radius", "foliage")
+# Network faults on the nominal setting (in-process transport; not in the default table).
+FAULTS = {"loss10": {"loss": 0.1}, "loss30": {"loss": 0.3}, "jitter1s": {"jitter": 1.0}}
 STRATEGIES = ("smc", "lawnmower", "random")
 HEADER = ["setting", "strategy", "vehicles", "seed", "time_all_confirmed", "found_all",
           "false_confirmations"]
@@ -48,8 +52,11 @@ def setting_scenario(base: scenarios.Scenario, setting: str, seed: int,
     elif setting == "foliage":
         s = rep(s, p_detect_zones=[scenarios.DetectZoneSpec(polygon=p, p_detect=0.3,
                                                             name="foliage") for p in FOLIAGE])
+    elif setting in FAULTS:
+        base = rep(base, network=rep(base.network, **FAULTS[setting]))
     elif setting != "nominal":
-        raise ValueError(f"unknown setting {setting!r}; expected one of {SETTINGS}")
+        raise ValueError(f"unknown setting {setting!r}; expected one of "
+                         f"{SETTINGS + tuple(FAULTS)}")
     return rep(base, sensor=s, coordinator=rep(base.coordinator, strategy=strategy),
                mission=rep(base.mission, seed=seed))
 
@@ -126,7 +133,7 @@ def summary(rows: list[dict], t_f: float = 600.0) -> list[dict]:
                     "missions": len(rs), "q1": q1, "median": med, "q3": q3,
                     "found_all": float(np.mean(np.isfinite(t))),
                     "false_confirmations": sum(int(r["false_confirmations"]) for r in rs)})
-    order = {s: i for i, s in enumerate(SETTINGS)}
+    order = {s: i for i, s in enumerate(SETTINGS + tuple(FAULTS))}
     sorder = {s: i for i, s in enumerate(STRATEGIES)}
     out.sort(key=lambda c: (order.get(c["setting"], 99), c["vehicles"],
                             sorder.get(c["strategy"], 99)))
@@ -154,7 +161,7 @@ def cdf_figure(path: Path, rows: list[dict], t_f: float = 600.0) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    settings = [s for s in SETTINGS if any(r["setting"] == s for r in rows)]
+    settings = [s for s in SETTINGS + tuple(FAULTS) if any(r["setting"] == s for r in rows)]
     fig, axes = plt.subplots(1, len(settings), figsize=(4.2 * len(settings), 3.8),
                              squeeze=False, sharey=True)
     colours = {"smc": "tab:green", "lawnmower": "tab:blue", "random": "tab:orange"}
