@@ -30,7 +30,7 @@ bench: $(STAMP)
 	$(PY) -m smc.bench
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check shared tests
+	$(VENV)/bin/ruff check shared services tests
 
 clean:
 	rm -rf $(VENV) $(OUT) build *.egg-info
