@@ -107,6 +107,8 @@ class Launch:
             try:
                 p.popen.wait(timeout=max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
+                p.popen.send_signal(signal.SIGUSR1)  # its stacks into its log, then
+                time.sleep(0.2)
                 p.popen.kill()
                 p.popen.wait()
 

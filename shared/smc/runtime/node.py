@@ -9,6 +9,7 @@ SIGTERM and SIGINT stop it cleanly.
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import gc
 import logging
 import signal
@@ -59,8 +60,20 @@ def run(role: str, args) -> int:
         return 2
 
     stop = threading.Event()
+
+    def on_signal(*_) -> None:
+        stop.set()
+        # A C-level watchdog: if the process has not exited in SHUTDOWN_TIMEOUT (a handler
+        # or the Zenoh session stuck, even holding the GIL), dump every thread's stack to
+        # the log and exit, rather than wait for the launcher's SIGKILL.
+        sys.stderr.write(f"stop requested; exiting within {SHUTDOWN_TIMEOUT:.0f} s\n")
+        faulthandler.dump_traceback_later(SHUTDOWN_TIMEOUT, exit=True)
+
     for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, on_signal)
+    # ...and one that needs no Python at all: if the main thread is stuck in a C call, the
+    # handler above cannot run; SIGUSR1 then dumps every thread's stack to the log.
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     try:
         session = zb.open_session(cfg)
     except Exception as e:  # zenoh.ZError: endpoint down, bad credentials
@@ -99,7 +112,6 @@ def run(role: str, args) -> int:
         gc.freeze()
         loop.run(stop)
         log.info("stopping")
-        _watchdog(log, SHUTDOWN_TIMEOUT)
         try:
             service.stop()
         finally:
@@ -109,21 +121,6 @@ def run(role: str, args) -> int:
 
 
 SHUTDOWN_TIMEOUT = 8.0  # s: a clean stop takes milliseconds; past this, say so and exit
-
-
-def _watchdog(log, timeout: float) -> None:
-    """If closing the service or its Zenoh session hangs, log it and exit non-zero rather
-    than wait for the launcher's SIGKILL (which would leave no trace in the log)."""
-    import os
-
-    def bite() -> None:
-        log.error("shutdown hung for %.0f s (closing the Zenoh session); exiting", timeout)
-        logging.shutdown()
-        os._exit(4)
-
-    t = threading.Timer(timeout, bite)
-    t.daemon = True
-    t.start()
 
 
 def _query_start(session, keys: Keys, loop, on_start) -> None:

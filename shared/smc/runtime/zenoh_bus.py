@@ -82,7 +82,9 @@ class EventLoop:
     """Runs posted callbacks and due timers on the calling thread, until stopped."""
 
     def __init__(self) -> None:
-        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        # queue.Queue, not SimpleQueue: a SIGTERM arriving while the main thread waits in
+        # SimpleQueue.get(timeout) left it blocked (seen: 8 s, past the stop timeout).
+        self._q: queue.Queue = queue.Queue()
         self._timers: list = []
         self._seq = itertools.count()
         self._lock = threading.Lock()
