@@ -112,16 +112,10 @@ def test_killed_recorder_loses_at_most_a_second(tmp_path):
     speed = 20.0
     with launcher.Mission(scenario.load("bimodal"), tmp_path, vehicles=2, speed=speed,
                           duration=60.0, mission="rec") as m:
-        m.start_router()
-        m.open_session()
-        m.start_services()
-        m.wait_alive(timeout=90)
+        m.bring_up(timeout=90)
         m.start_mission()
         m.fly_until(30.0)
-        rec = m.launch.procs["recorder"]
-        rec.expected_exit = True
-        os.kill(rec.popen.pid, signal.SIGKILL)
-        t_kill = m.mission_time()
+        t_kill = m.kill("recorder")
     _, messages = read_mcap(m.launch.mcap)
     t_last = max(t for t, _, _ in messages)  # the recorder's receipt time, mission s
     lost_wall = (t_kill - t_last) / speed

@@ -3,8 +3,6 @@ explicit endpoints on free ports, multicast scouting off. Every process a test s
 stopped by the fixture, also when the test fails."""
 
 import math
-import os
-import signal
 
 import msgspec
 import numpy as np
@@ -35,10 +33,7 @@ def mission(tmp_path, request):
     m = launcher.Mission(scenario.load("bimodal"), tmp_path, vehicles=2, speed=SPEED,
                          duration=duration, mission="itest")
     try:
-        m.start_router()
-        m.open_session()
-        m.start_services()
-        m.wait_alive(timeout=90)
+        m.bring_up(timeout=90)
         yield m
     finally:
         m.close()
@@ -86,10 +81,7 @@ def test_two_vehicles_fly_their_commands(mission):
 def test_killed_vehicle_is_dropped_and_the_other_keeps_covering(mission):
     mission.start_mission()
     mission.fly_until(35.0)
-    victim = mission.launch.procs["vehicle-sim-1"]
-    victim.expected_exit = True
-    os.kill(victim.popen.pid, signal.SIGKILL)
-    t_kill = mission.mission_time()
+    t_kill = mission.kill("vehicle-sim-1")
     mission.fly_until(80.0)
     mission.close()
     survivors = {p.name: p.popen.returncode for p in mission.launch.procs.values()

@@ -22,20 +22,33 @@ from smc.planner import Plan
 from smc.vehicles import Limits, VehicleState
 
 
-class LawnmowerPlanner:
+class _BaselinePlanner:
+    """What both baselines share with each other and with smc.planner.Planner's face."""
+
+    def __init__(self, region: Region, limits: Limits, horizon: float, dt: float):
+        self.region, self.limits, self.dt = region, limits, dt
+        self.n_steps = max(1, int(round(horizon / dt)))
+
+    def warm_up(self) -> None:
+        """Nothing to compile."""
+
+    def _plan(self, a: np.ndarray, coverage, altitudes, t0) -> Plan:
+        """A Plan from samples a (n + 1, N, 5): x, y, heading, speed, turn rate."""
+        t = (coverage.t if t0 is None else t0) + self.dt * np.arange(a.shape[0])
+        return Plan(t=t, x=a[:, :, 0], y=a[:, :, 1], heading=a[:, :, 2], speed=a[:, :, 3],
+                    turn_rate=a[:, :, 4], z=np.asarray(altitudes, float).copy(),
+                    inside_time=0.0)
+
+
+class LawnmowerPlanner(_BaselinePlanner):
     """Commands each vehicle the next horizon of its own boustrophedon path."""
 
     def __init__(self, region: Region, limits: Limits, radius: float, n_vehicles: int,
                  horizon: float, dt: float):
-        self.region, self.limits, self.dt = region, limits, dt
-        self.n_steps = max(1, int(round(horizon / dt)))
-        self.radius = radius
+        super().__init__(region, limits, horizon, dt)
         self.paths = [_lawnmower_path(region, limits, radius, j, n_vehicles, dt)
                       for j in range(n_vehicles)]
         self.progress: dict[int, int] = {}
-
-    def warm_up(self) -> None:
-        pass
 
     def plan(self, state: VehicleState, coverage, altitudes, n_steps=None, t0=None,
              ids=None) -> Plan:
@@ -48,11 +61,7 @@ class LawnmowerPlanner:
             idx = (k + np.arange(n + 1)) % len(path)
             cols.append(path[idx])
             self.progress[i] = k
-        a = np.stack(cols, axis=1)  # (n + 1, N, 5)
-        t = (coverage.t if t0 is None else t0) + self.dt * np.arange(n + 1)
-        return Plan(t=t, x=a[:, :, 0], y=a[:, :, 1], heading=a[:, :, 2], speed=a[:, :, 3],
-                    turn_rate=a[:, :, 4], z=np.asarray(altitudes, float).copy(),
-                    inside_time=0.0)
+        return self._plan(np.stack(cols, axis=1), coverage, altitudes, t0)
 
     def _locate(self, i: int, path: np.ndarray, x: float, y: float) -> int:
         """The path sample nearest the vehicle: over the whole path the first time, then in
@@ -118,18 +127,14 @@ def _half_turn(x, y, y_next, d, v, dt) -> np.ndarray:
     return np.column_stack([xs, ys, heading, np.full(k, v), np.full(k, d * up * w)])
 
 
-class RandomBilliardPlanner:
+class RandomBilliardPlanner(_BaselinePlanner):
     """Straight legs at v_max; a new random inward heading at the boundary."""
 
     def __init__(self, region: Region, limits: Limits, horizon: float, dt: float,
                  seed: int):
-        self.region, self.limits, self.dt = region, limits, dt
-        self.n_steps = max(1, int(round(horizon / dt)))
+        super().__init__(region, limits, horizon, dt)
         self.rng = np.random.default_rng([seed, 0xB11])
         self.target: dict[int, float] = {}
-
-    def warm_up(self) -> None:
-        pass
 
     def plan(self, state: VehicleState, coverage, altitudes, n_steps=None, t0=None,
              ids=None) -> Plan:
@@ -154,10 +159,7 @@ class RandomBilliardPlanner:
                 if k == int(1.0 / dt) and first_goal is None:
                     first_goal = goal  # what the vehicle will be steering for next replan
             self.target[i] = goal if first_goal is None else first_goal
-        t = (coverage.t if t0 is None else t0) + dt * np.arange(n + 1)
-        return Plan(t=t, x=out[:, :, 0], y=out[:, :, 1], heading=out[:, :, 2],
-                    speed=out[:, :, 3], turn_rate=out[:, :, 4],
-                    z=np.asarray(altitudes, float).copy(), inside_time=0.0)
+        return self._plan(out, coverage, altitudes, t0)
 
     def _inward(self, x: float, y: float) -> float:
         """A heading drawn uniformly among those pointing into the region from (x, y)."""

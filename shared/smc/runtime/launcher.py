@@ -277,6 +277,21 @@ class Mission:
                                   f"{sorted(missing)}")
             time.sleep(0.05)
 
+    def bring_up(self, timeout: float = READY_TIMEOUT,
+                 stop_event: threading.Event | None = None) -> bool:
+        """Router, station session, every service, and wait until all are alive."""
+        self.start_router()
+        self.open_session()
+        self.start_services()
+        return self.wait_alive(timeout=timeout, stop_event=stop_event)
+
+    def kill(self, name: str) -> float:
+        """SIGKILL one process (a fault, expected from now on); the mission time of it."""
+        proc = self.launch.procs[name]
+        proc.expected_exit = True
+        proc.popen.kill()
+        return self.mission_time()
+
     def start_mission(self) -> None:
         self.station.start_mission(self.launch.speed, self.launch.duration)
 
@@ -317,10 +332,7 @@ def run(sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None, speed
     stop_event = stop_event or threading.Event()
     with Mission(sc, out, vehicles=vehicles, speed=speed, duration=duration, seed=seed,
                  mission=mission, strategy=strategy) as m:
-        m.start_router()
-        m.open_session()
-        m.start_services()
-        if m.wait_alive(stop_event=stop_event):
+        if m.bring_up(stop_event=stop_event):
             m.start_mission()
             m.fly_until(m.launch.duration, progress, stop_event)
     return m.launch
