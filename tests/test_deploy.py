@@ -22,15 +22,21 @@ DEPLOY = ROOT / "deploy"
 BIN = Path(sys.executable).parent
 
 
-@pytest.mark.parametrize("name", ["router", "client", "router-tls", "client-tls"])
+@pytest.mark.parametrize("name", ["router", "client", "router-tls", "client-tls",
+                                  "router-secure", "client-secure"])
 def test_zenoh_configs_load_and_never_scout_by_multicast(name):
     cfg = zenoh.Config.from_file(str(DEPLOY / "zenoh" / f"{name}.json5"))
     assert cfg.get_json("scouting/multicast/enabled") == "false"
     mode = cfg.get_json("mode").strip('"')
     assert mode == ("router" if name.startswith("router") else "client")
-    if name.endswith("tls"):
+    if name.endswith(("tls", "secure")):
         eps = cfg.get_json("listen/endpoints" if mode == "router" else "connect/endpoints")
         assert "tls/" in eps
+    if name == "router-secure":
+        assert "dictionary_file" in cfg.get_json("transport/auth/usrpwd")
+        assert cfg.get_json("access_control/enabled") == "true"
+    if name == "client-secure":
+        assert "SERVICE_USER" in cfg.get_json("transport/auth/usrpwd/user")
 
 
 def test_a_unit_for_every_service_and_entry_points_exist():

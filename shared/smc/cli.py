@@ -1,7 +1,7 @@
 """The `smc` command.
 
     smc sim SCENARIO [--vehicles N] [--duration S] [--seed N] [--model M] --out DIR [--ideal]
-    smc run SCENARIO [--vehicles N] [--speed X] [--duration S] [--seed N] --out DIR
+    smc run SCENARIO [--vehicles N] [--speed X] [--duration S] [--seed N] --out DIR [--secure]
     smc export LOG.mcap --out DIR
     smc start --scenario FILE --zenoh CONFIG --mission NAME [--speed X] [--duration S]
     smc service NAME --scenario FILE --zenoh CONFIG [--id N] [--mission NAME] [--log PATH]
@@ -53,6 +53,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--speed", type=_positive_float, default=1.0,
                    help="mission seconds per wall second (default 1)")
     r.add_argument("--mission", default=None, help="mission name (key namespace)")
+    r.add_argument("--secure", action="store_true",
+                   help="TLS links, a user per service and access control on the router, "
+                   "with certificates made for this run (in OUT/secure)")
     r.set_defaults(func=_cmd_run)
 
     e = sub.add_parser("export", help="the CSV files and figures of an MCAP mission log")
@@ -256,7 +259,8 @@ def _cmd_run(args) -> int:
     try:
         launch = launcher.run(sc, out, vehicles=args.vehicles, speed=args.speed,
                               duration=duration, seed=args.seed, mission=mission_name,
-                              progress=progress, stop_event=stop, strategy=args.strategy)
+                              progress=progress, stop_event=stop, strategy=args.strategy,
+                              secure=args.secure)
     except launcher.LaunchError as e:
         bar.close()
         print(f"smc: error: {e}", file=sys.stderr)

@@ -55,7 +55,8 @@ class Launch:
     python: str = sys.executable
     env: dict = field(default_factory=lambda: dict(os.environ))
     router_config: Path | None = None
-    client_config: Path | None = None
+    client_config: Path | None = None  # the station's; every service's unless secure
+    client_configs: dict[str, Path] = field(default_factory=dict)  # secure: one per process
     procs: dict[str, Proc] = field(default_factory=dict)
 
     @property
@@ -83,13 +84,22 @@ class Launch:
         return proc
 
     def spawn_service(self, role: str, ident: int) -> Proc:
+        name = f"{role}-{ident}" if role in ("vehicle-sim", "atr-sensor") else role
         argv = ["-m", "smc.cli", "service", role, "--scenario", str(self.scenario_path),
-                "--zenoh", str(self.client_config), "--id", str(ident),
+                "--zenoh", str(self.client_config_for(name)), "--id", str(ident),
                 "--mission", self.mission]
         if role == "recorder":
             argv += ["--log", str(self.mcap)]
-        name = f"{role}-{ident}" if role in ("vehicle-sim", "atr-sensor") else role
         return self.spawn(name, argv, role, ident)
+
+    def client_config_for(self, name: str) -> Path:
+        """The Zenoh config a process opens its session with: in a secure mission its own
+        (its own user and password), else the shared one."""
+        if not self.client_configs:
+            return self.client_config
+        if name not in self.client_configs:
+            raise LaunchError(f"no Zenoh credentials for {name!r} in this secure mission")
+        return self.client_configs[name]
 
     def dead(self) -> list[Proc]:
         return [p for p in self.procs.values()
@@ -216,7 +226,7 @@ class Mission:
     def __init__(self, sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None,
                  speed: float = 1.0, duration: float | None = None, seed: int | None = None,
                  mission: str = "default", env: dict | None = None,
-                 strategy: str | None = None):
+                 strategy: str | None = None, secure: bool = False):
         out.mkdir(parents=True, exist_ok=True)
         eff = effective(sc, vehicles=vehicles, seed=seed, strategy=strategy)
         scenario_path = out / "scenario.toml"
@@ -227,11 +237,29 @@ class Mission:
         if env:
             self.launch.env.update(env)
         self.keys = Keys(mission)
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.launch.router_config = zb.write_config(out / "zenoh-router.json5",
-                                                    zb.router_config(self.endpoint))
-        self.launch.client_config = zb.write_config(out / "zenoh-client.json5",
-                                                    zb.client_config(self.endpoint))
+        self.security = None  # secure: the run's certificates and credentials (security.py)
+        if secure:
+            from smc.runtime import security
+
+            # TLS, a user and password per process, access control on the router; all
+            # secrets under out/secure (mode 0600), none in a log or on a command line.
+            sec = self.security = security.make_profile(out / "secure", mission,
+                                                        eff.vehicles.count)
+            self.endpoint = f"tls/127.0.0.1:{free_port()}"
+            self.launch.router_config = security.write_private_config(
+                sec.dir / "zenoh-router.json5",
+                zb.router_config(self.endpoint, **sec.router_extra()))
+            self.launch.client_configs = {user: security.write_private_config(
+                sec.dir / f"zenoh-{user}.json5",
+                zb.client_config(self.endpoint, **sec.client_extra(user)))
+                for user in sec.credentials}
+            self.launch.client_config = self.launch.client_configs["station"]
+        else:
+            self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+            self.launch.router_config = zb.write_config(out / "zenoh-router.json5",
+                                                        zb.router_config(self.endpoint))
+            self.launch.client_config = zb.write_config(out / "zenoh-client.json5",
+                                                        zb.client_config(self.endpoint))
         self.station: Station | None = None
 
     def __enter__(self) -> Mission:
@@ -323,15 +351,16 @@ class Mission:
 def run(sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None, speed: float = 1.0,
         duration: float | None = None, seed: int | None = None, mission: str = "default",
         progress=None, stop_event: threading.Event | None = None,
-        strategy: str | None = None) -> Launch:
+        strategy: str | None = None, secure: bool = False) -> Launch:
     """Run a whole mission over Zenoh; returns when it is over (or stop_event is set).
 
     progress(t, status) is called as the mission goes. Raises LaunchError if a service
-    dies unexpectedly (after stopping the rest).
+    dies unexpectedly (after stopping the rest). secure: TLS links, per-service users and
+    the router's access control, with certificates made for this run (security.py).
     """
     stop_event = stop_event or threading.Event()
     with Mission(sc, out, vehicles=vehicles, speed=speed, duration=duration, seed=seed,
-                 mission=mission, strategy=strategy) as m:
+                 mission=mission, strategy=strategy, secure=secure) as m:
         if m.bring_up(stop_event=stop_event):
             m.start_mission()
             m.fly_until(m.launch.duration, progress, stop_event)

@@ -1,0 +1,272 @@
+"""The secure profile of a mission over Zenoh: TLS links, a user and password per service,
+and access control on the router so that every key the services publish has one writer
+(only the coordinator commands vehicles, only vehicle-sim i states vehicle i).
+
+Configuration only: it writes certificates (with the `openssl` command line; the
+`cryptography` package is not a dependency), the router's password dictionary, and
+returns the dicts that `zenoh_bus.router_config` / `client_config` merge (`**extra`).
+Every file it writes is mode 0600, every folder it makes 0700; no password is logged.
+
+Access control (router side, on what it receives from each client):
+  default_permission "deny"; everyone may declare subscribers, queryables and liveliness
+  subscribers, query, and receive everything (egress); each service may put/delete only
+  on its own keys (`writes`), reply only where it answers (the station: mission/start),
+  and declare only its own liveliness token. A key missing from `writes` has no writer at
+  all: a service that publishes a new key must be given it there.
+  Why deny by default: Zenoh applies a rule to a message only when the rule's key
+  expression *includes* the message's key, so with "allow" by default a put on `smc/m/**`
+  or `smc/m/vehicle/0/*` passed a deny on `smc/m/vehicle/*/command` and reached the
+  vehicle (measured, zenoh 1.10.2); and a deny always beats an allow, so "deny everyone,
+  allow the coordinator" blocked the coordinator too. An allow list of owned keys has
+  neither hole.
+
+    python -m smc.runtime.security DIR --mission NAME --vehicles N [--host ADDR ...]
+writes a deployment's certificates, passwords and one Zenoh config per process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import json
+import os
+import secrets
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from smc.runtime.bus import Keys
+
+PER_VEHICLE = ("vehicle-sim", "atr-sensor")  # one process (and one user) per vehicle id
+GROUND = ("station", "recorder", "fusion", "coordinator")  # station: the launcher/`smc start`
+MEET = ["declare_subscriber", "declare_queryable", "query", "declare_liveliness_subscriber",
+        "liveliness_query"]  # anyone may listen and ask, in both directions
+DELIVER = ["put", "delete", "reply", "liveliness_token"]  # anyone may receive (egress)
+
+
+def user_of(role: str, ident: int = 0) -> str:
+    """The Zenoh user name of a service process: its process name in the launcher."""
+    return f"{role}-{ident}" if role in PER_VEHICLE else role
+
+
+def processes(n_vehicles: int) -> list[tuple[str, int]]:
+    """(role, id) of every process of a mission that connects to the router."""
+    return [(r, 0) for r in GROUND] + [(r, i) for i in range(n_vehicles) for r in PER_VEHICLE]
+
+
+def service_users(n_vehicles: int) -> list[str]:
+    return [user_of(r, i) for r, i in processes(n_vehicles)]
+
+
+def writes(keys: Keys, role: str, ident: int = 0) -> dict[str, list[str]]:
+    """What a process may send the router, by message kind: its own keys, nothing else."""
+    if role not in (*GROUND, *PER_VEHICLE):
+        raise ValueError(f"role {role!r}: expected one of {', '.join(GROUND + PER_VEHICLE)}")
+    put = {
+        "coordinator": [keys.command(), keys.status()],
+        "fusion": [keys.targets()],
+        "station": [keys.start()],
+        "recorder": [],
+        "vehicle-sim": [keys.state(ident), keys.truth(ident)],
+        "atr-sensor": [keys.look(ident)],
+    }[role]
+    if role == "station":  # announces the start, answers late joiners' queries for it
+        return {"put": put, "reply": [keys.start()]}
+    return {k: v for k, v in {"put": put, "liveliness_token": [keys.alive(role, ident)]}.items()
+            if v}
+
+
+def access_control(mission: str, n_vehicles: int) -> dict:
+    """The router's `access_control` block for one mission of n_vehicles (module doc)."""
+    keys = Keys(mission)
+    rules = [
+        _rule("meet", MEET, ["**"], ["ingress", "egress"]),
+        _rule("deliver", DELIVER, ["**"], ["egress"]),
+    ]
+    subjects = [{"id": "everyone"}]
+    policies = [{"id": "everyone", "rules": ["meet", "deliver"], "subjects": ["everyone"]}]
+    for role, ident in processes(n_vehicles):
+        user, ids = user_of(role, ident), []
+        for kind, key_exprs in writes(keys, role, ident).items():
+            messages = ["put", "delete"] if kind == "put" else [kind]
+            ids.append(f"{user}/{kind}")
+            rules.append(_rule(ids[-1], messages, key_exprs, ["ingress"]))
+        subjects.append({"id": user, "usernames": [user]})
+        policies.append({"id": user, "rules": ids, "subjects": [user]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
+
+
+@dataclass
+class Certificates:
+    ca_cert: Path
+    ca_key: Path
+    router_cert: Path
+    router_key: Path
+
+
+@dataclass
+class Profile:
+    """A mission's secrets on disk, and the config fragments that use them."""
+
+    dir: Path
+    mission: str
+    n_vehicles: int
+    certs: Certificates
+    passwords: Path  # the router's usrpwd dictionary: `user:password` lines
+    credentials: dict[str, str] = field(repr=False)  # user -> password
+
+    def router_extra(self) -> dict:
+        return {
+            "transport": {
+                "link": {"tls": {"listen_certificate": str(self.certs.router_cert),
+                                 "listen_private_key": str(self.certs.router_key),
+                                 "root_ca_certificate": str(self.certs.ca_cert)}},
+                "auth": {"usrpwd": {"dictionary_file": str(self.passwords)}},
+            },
+            "access_control": access_control(self.mission, self.n_vehicles),
+        }
+
+    def client_extra(self, user: str | None) -> dict:
+        """TLS (the CA to check the router against) and the user's own credentials;
+        user None: TLS only, no credentials (what an outsider has)."""
+        transport: dict = {"link": {"tls": {"root_ca_certificate": str(self.certs.ca_cert)}}}
+        if user is not None:
+            if user not in self.credentials:
+                raise KeyError(f"no credentials for user {user!r}; the profile has "
+                               f"{', '.join(self.credentials)}")
+            transport["auth"] = {"usrpwd": {"user": user,
+                                            "password": self.credentials[user]}}
+        return {"transport": transport}
+
+
+def make_profile(dir: Path, mission: str, n_vehicles: int,
+                 hosts: tuple[str, ...] = ("127.0.0.1", "localhost"),
+                 days: int = 7) -> Profile:
+    """CA, router certificate for `hosts`, a random password per service, the router's
+    password file: everything a secure mission needs, written under dir."""
+    Keys(mission)  # a clear error for a bad mission name
+    dir = _private_dir(Path(dir).resolve())  # configs name files by absolute path
+    certs = make_certificates(dir / "tls", hosts, days)
+    credentials = {u: secrets.token_urlsafe(24) for u in service_users(n_vehicles)}
+    passwords = write_private(dir / "passwords",
+                              "".join(f"{u}:{p}\n" for u, p in credentials.items()))
+    return Profile(dir, mission, n_vehicles, certs, passwords, credentials)
+
+
+def make_certificates(dir: Path, hosts: tuple[str, ...] = ("127.0.0.1", "localhost"),
+                      days: int = 7) -> Certificates:
+    """A CA and a router certificate it signs, valid for `hosts` (IP or DNS
+    subjectAltNames; Zenoh's TLS client checks the address it connects to against them)."""
+    openssl = shutil.which("openssl")
+    if openssl is None:
+        raise RuntimeError("openssl: not found on PATH; it makes the TLS certificates of "
+                           "the secure profile")
+    if not hosts:
+        raise ValueError("hosts: expected at least one router address for the certificate")
+    dir = _private_dir(dir)
+    c = Certificates(dir / "ca-cert.pem", dir / "ca-key.pem", dir / "router-cert.pem",
+                     dir / "router-key.pem")
+    san = ",".join(f"{'IP' if _is_ip(h) else 'DNS'}:{h}" for h in hosts)
+    ext = write_private(dir / "router-ext.cnf",
+                        f"subjectAltName={san}\nbasicConstraints=critical,CA:FALSE\n"
+                        "keyUsage=critical,digitalSignature\nextendedKeyUsage=serverAuth\n")
+    csr = dir / "router.csr"
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    try:
+        _openssl(openssl, "req", "-x509", *ec, "-keyout", c.ca_key, "-out", c.ca_cert,
+                 "-days", days, "-sha256", "-subj", "/CN=smc-search CA",
+                 "-addext", "basicConstraints=critical,CA:TRUE",
+                 "-addext", "keyUsage=critical,keyCertSign,cRLSign")
+        _openssl(openssl, "req", *ec, "-keyout", c.router_key, "-out", csr,
+                 "-subj", f"/CN={hosts[0]}")
+        _openssl(openssl, "x509", "-req", "-in", csr, "-CA", c.ca_cert, "-CAkey", c.ca_key,
+                 "-set_serial", secrets.randbits(63), "-days", days, "-sha256",
+                 "-extfile", ext, "-out", c.router_cert)
+    finally:
+        csr.unlink(missing_ok=True)
+        ext.unlink(missing_ok=True)
+    for f in (c.ca_cert, c.ca_key, c.router_cert, c.router_key):
+        f.chmod(0o600)  # in a 0700 folder from the start
+    return c
+
+
+def write_private(path: Path, text: str) -> Path:
+    """Write a file only its owner can read (mode 0600, also if it existed)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        os.fchmod(f.fileno(), 0o600)
+        f.write(text)
+    return path
+
+
+def write_private_config(path: Path, cfg: dict) -> Path:
+    """A Zenoh config (JSON, which is JSON5) that holds a password: mode 0600."""
+    return write_private(path, json.dumps(cfg, indent=2) + "\n")
+
+
+# -- helpers --------------------------------------------------------------------------------
+def _rule(id: str, messages: list[str], key_exprs: list[str], flows: list[str]) -> dict:
+    return {"id": id, "permission": "allow", "flows": flows, "messages": messages,
+            "key_exprs": key_exprs}
+
+
+def _private_dir(dir: Path) -> Path:
+    """The folder, made mode 0700 if it is new (an existing one, e.g. /etc/smc, is left
+    as it is: its other files may be read by others)."""
+    dir = Path(dir)
+    if not dir.is_dir():
+        dir.mkdir(parents=True)
+        dir.chmod(0o700)
+    return dir
+
+
+def _is_ip(host: str) -> bool:
+    try:
+        ipaddress.ip_address(host)
+        return True
+    except ValueError:
+        return False
+
+
+def _openssl(openssl: str, *args) -> None:
+    argv = [openssl, *map(str, args)]
+    done = subprocess.run(argv, capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    if done.returncode != 0:
+        raise RuntimeError(f"openssl {args[0]} failed (code {done.returncode}): "
+                           f"{done.stderr.strip()[-500:]}")
+
+
+# -- a deployment's files ---------------------------------------------------------------------
+def main(argv: list[str] | None = None) -> int:
+    from smc.runtime import zenoh_bus as zb
+
+    p = argparse.ArgumentParser(prog="python -m smc.runtime.security",
+                                description="certificates, passwords and Zenoh configs of "
+                                "a secure deployment (see deploy/zenoh/*-secure.json5)")
+    p.add_argument("dir", type=Path, help="output folder, e.g. /etc/smc")
+    p.add_argument("--mission", required=True, help="mission name (as SMC_MISSION)")
+    p.add_argument("--vehicles", required=True, type=int, help="number of vehicles")
+    p.add_argument("--host", action="append", dest="hosts",
+                   help="router address for its certificate and the clients (repeatable; "
+                   "default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=7447)
+    p.add_argument("--days", type=int, default=365, help="certificate validity")
+    args = p.parse_args(argv)
+    hosts = tuple(args.hosts or ["127.0.0.1"])
+    profile = make_profile(args.dir, args.mission, args.vehicles, hosts, args.days)
+    zenoh_dir = _private_dir(profile.dir / "zenoh")
+    write_private_config(zenoh_dir / "router.json5", zb.router_config(
+        f"tls/0.0.0.0:{args.port}", **profile.router_extra()))
+    for user in profile.credentials:
+        write_private_config(zenoh_dir / f"{user}.json5", zb.client_config(
+            f"tls/{hosts[0]}:{args.port}", **profile.client_extra(user)))
+    print(f"wrote {profile.dir}/tls/, {profile.passwords.name}, zenoh/router.json5 and "
+          f"zenoh/<user>.json5 for {', '.join(profile.credentials)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

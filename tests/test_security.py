@@ -1,0 +1,253 @@
+"""The secure profile over real Zenoh processes on loopback: a router with TLS, a user and
+password per service and access control (security.py); clients in this process with one
+service's credentials each. An outsider cannot connect; a service that is not a key's
+owner cannot reach that key's subscribers, while the owner can (the positive control that
+lets each test fail); and `smc run --secure` flies a mission end to end."""
+
+import csv
+import json
+import signal
+import subprocess
+import sys
+import time
+from contextlib import ExitStack
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from smc.export import read_mcap
+from smc.messages import Codec, TrajectoryCommand, TruePose, VehicleState
+from smc.runtime import security
+from smc.runtime import zenoh_bus as zb
+from smc.runtime.bus import Keys
+from smc.runtime.launcher import Proc, free_port, wait_port
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSION = "sec"
+WINDOW = 2.0  # s during which nothing of the non-owner's may arrive
+
+
+@pytest.fixture(scope="module")
+def router(tmp_path_factory):
+    """A secure router (its own process) for a 2-vehicle mission; (profile, endpoint)."""
+    d = tmp_path_factory.mktemp("secure")
+    profile = security.make_profile(d / "secure", MISSION, 2)
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    cfg = security.write_private_config(profile.dir / "router.json5", zb.router_config(
+        endpoint, **profile.router_extra()))
+    log = d / "router.log"
+    with open(log, "wb") as f:
+        popen = subprocess.Popen([sys.executable, "-m", "smc.runtime.router", "--config",
+                                  str(cfg)], stdout=f, stderr=subprocess.STDOUT,
+                                 stdin=subprocess.DEVNULL)
+    try:
+        wait_port(int(endpoint.rsplit(":", 1)[1]), Proc("router", "router", 0, popen, log))
+        yield profile, endpoint
+    finally:
+        popen.terminate()
+        try:
+            popen.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            popen.kill()
+            popen.wait()
+
+
+def client(profile, endpoint, user, usrpwd: dict | None = None):
+    """A session with TLS and `user`'s credentials (None: none, or `usrpwd` as given)."""
+    extra = profile.client_extra(user)
+    if usrpwd is not None:
+        extra["transport"]["auth"] = {"usrpwd": usrpwd}
+    return zb.open_session(zb.client_config(endpoint, **extra))
+
+
+def test_a_client_without_valid_credentials_cannot_connect(router):
+    profile, endpoint = router
+    with pytest.raises(zenoh.ZError):
+        client(profile, endpoint, None).close()  # TLS, but no user
+    with pytest.raises(zenoh.ZError):  # a service's user, a wrong password
+        client(profile, endpoint, None, {"user": "coordinator", "password": "guess"}).close()
+    with pytest.raises(zenoh.ZError):  # a user the router does not know
+        client(profile, endpoint, None, {"user": "intruder", "password": "guess"}).close()
+    with client(profile, endpoint, "recorder"):  # the control: valid credentials open
+        pass
+
+
+def test_only_the_coordinator_reaches_a_vehicle_with_a_command(router):
+    keys = Keys(MISSION)
+    cmd = TrajectoryCommand(vehicle=0, seq=0, issued=1.0, t=[1.0, 2.0], x=[0.0, 1.0],
+                            y=[0.0, 0.0], heading=[0.0, 0.0], speed=[1.0, 1.0],
+                            turn_rate=[0.0, 0.0], z=50.0)
+    got = deliveries(router, listeners={"vehicle-sim-0": keys.command(0),
+                                        "recorder": keys.command()},
+                     sends=[("coordinator", keys.command(0), cmd),  # the owner
+                            ("fusion", keys.command(0), cmd),
+                            ("atr-sensor-0", keys.command(0), cmd),
+                            ("vehicle-sim-0", keys.command(0), cmd),
+                            # keys the deny-by-default ACL exists for (module doc)
+                            ("fusion", keys.command(), cmd),
+                            ("fusion", keys.everything(), cmd),
+                            ("fusion", "**", cmd)],
+                     kind=TrajectoryCommand)
+    for listener in ("vehicle-sim-0", "recorder"):
+        assert got[f"{listener}/by-key"] == {keys.command(0): {"coordinator"}}, \
+            (listener, got[f"{listener}/by-key"])
+
+
+def test_only_vehicle_i_publishes_its_own_state_and_truth(router):
+    keys = Keys(MISSION)
+    s0 = VehicleState(vehicle=0, t=1.0, x=1.0, y=2.0, z=50.0, heading=0.0, speed=1.0,
+                      turn_rate=0.0)
+    p0 = TruePose(vehicle=0, t=1.0, x=1.0, y=2.0, z=50.0, heading=0.0, speed=1.0,
+                  turn_rate=0.0)
+    s1 = VehicleState(vehicle=1, t=1.0, x=9.0, y=9.0, z=60.0, heading=0.0, speed=1.0,
+                      turn_rate=0.0)
+    got = deliveries(router, listeners={"coordinator": keys.state(),
+                                        "recorder": keys.everything()},
+                     sends=[("vehicle-sim-0", keys.state(0), s0),  # owners
+                            ("vehicle-sim-1", keys.state(1), s1),
+                            ("vehicle-sim-1", keys.state(0), s0),
+                            ("coordinator", keys.state(0), s0),
+                            ("vehicle-sim-1", f"smc/{MISSION}/vehicle/0/*", s0),
+                            ("vehicle-sim-1", keys.truth(0), p0)],
+                     kind=None)
+    owners = {keys.state(0): {"vehicle-sim-0"}, keys.state(1): {"vehicle-sim-1"}}
+    assert got["coordinator/by-key"] == owners, got["coordinator/by-key"]
+    assert got["recorder/by-key"] == owners, got["recorder/by-key"]
+
+
+def test_only_the_station_answers_for_the_start_and_no_one_fakes_a_token(router):
+    profile, endpoint = router
+    keys = Keys(MISSION)
+    alive: set[str] = set()
+    with ExitStack() as stack:
+        s = {u: stack.enter_context(client(profile, endpoint, u))
+             for u in ("station", "fusion", "coordinator", "vehicle-sim-0", "vehicle-sim-1")}
+        for user in ("station", "fusion"):  # both answer; only the station may
+            q = s[user].declare_queryable(keys.start(), lambda query, user=user: query.reply(
+                keys.start(), user.encode()))
+            stack.callback(q.undeclare)
+        w = s["coordinator"].liveliness().declare_subscriber(
+            keys.alive_all(), lambda sample: alive.add(str(sample.key_expr)), history=True)
+        stack.callback(w.undeclare)
+        for user, role, ident in (("vehicle-sim-1", "vehicle-sim", 1),  # its own
+                                  ("fusion", "vehicle-sim", 0), ("fusion", "coordinator", 0)):
+            token = s[user].liveliness().declare_token(keys.alive(role, ident))
+            stack.callback(token.undeclare)
+        deadline = time.monotonic() + 5.0  # the control token, then a little longer
+        while keys.alive("vehicle-sim", 1) not in alive and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.3)
+        opts = {"target": zenoh.QueryTarget.ALL, "consolidation": zenoh.ConsolidationMode.NONE,
+                "timeout": 1.0}
+        replies = [r.ok.payload.to_bytes() for r in s["vehicle-sim-0"].get(keys.start(), **opts)
+                   if r.ok is not None]
+        assert replies == [b"station"]
+        assert alive == {keys.alive("vehicle-sim", 1)}
+
+
+def test_the_shipped_profile_is_the_generated_one():
+    shipped = zenoh.Config.from_file(str(ROOT / "deploy" / "zenoh" / "router-secure.json5"))
+    acl = _without_nulls(json.loads(shipped.get_json("access_control")))
+    assert acl == security.access_control("field-test", 2)  # SMC_MISSION in deploy/smc.env
+
+
+def test_the_deployment_files_load_and_name_their_secrets(tmp_path):
+    assert security.main([str(tmp_path / "etc"), "--mission", "field-test", "--vehicles", "2",
+                          "--host", "10.0.0.5", "--host", "ground.local"]) == 0
+    zdir = tmp_path / "etc" / "zenoh"
+    users = sorted(p.stem for p in zdir.glob("*.json5") if p.stem != "router")
+    assert users == sorted(security.service_users(2))
+    router = zenoh.Config.from_file(str(zdir / "router.json5"))
+    assert _without_nulls(json.loads(router.get_json("access_control"))) == \
+        security.access_control("field-test", 2)
+    assert Path(json.loads(router.get_json("transport/auth/usrpwd/dictionary_file"))).is_file()
+    vehicle = zenoh.Config.from_file(str(zdir / "vehicle-sim-1.json5"))
+    assert json.loads(vehicle.get_json("connect/endpoints")) == ["tls/10.0.0.5:7447"]
+    assert json.loads(vehicle.get_json("transport/auth/usrpwd/user")) == "vehicle-sim-1"
+    san = subprocess.run(["openssl", "x509", "-noout", "-ext", "subjectAltName", "-in",
+                          str(tmp_path / "etc" / "tls" / "router-cert.pem")],
+                         capture_output=True, text=True).stdout
+    assert "IP Address:10.0.0.5" in san and "DNS:ground.local" in san
+    for f in (tmp_path / "etc").rglob("*"):
+        assert (f.stat().st_mode & 0o077) == 0, f
+
+
+def test_smc_run_secure_flies_and_keeps_its_secrets(tmp_path):
+    out = tmp_path / "run"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "smc.cli", "run", "bimodal", "--vehicles", "2", "--speed", "20",
+         "--duration", "40", "--out", str(out), "--quiet", "--secure"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    try:
+        stdout, stderr = p.communicate(timeout=180)
+    except subprocess.TimeoutExpired:
+        p.send_signal(signal.SIGINT)  # the launcher stops its own processes
+        stdout, stderr = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 0, stderr[-3000:]
+    with open(out / "trajectory.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert {r["vehicle"] for r in rows} == {"0", "1"}
+    assert max(float(r["t"]) for r in rows) > 35.0
+    _, messages = read_mcap(out / "mission.mcap")
+    cmds = [m for _, _, m in messages if isinstance(m, TrajectoryCommand)]
+    assert {c.vehicle for c in cmds} == {0, 1} and len(cmds) > 40
+    config = json.loads((out / "secure" / "zenoh-router.json5").read_text())
+    assert config["listen"]["endpoints"][0].startswith("tls/127.0.0.1:")
+    assert config["access_control"]["enabled"]
+    secrets = [line.split(":", 1)[1].strip()
+               for line in (out / "secure" / "passwords").read_text().splitlines()]
+    assert len(secrets) == 8
+    said = stdout + stderr + "".join(f.read_text() for f in (out / "logs").iterdir())
+    assert not [s for s in secrets if s in said]
+    for f in (out / "secure").rglob("*"):
+        assert (f.stat().st_mode & 0o077) == 0, f
+    left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
+    assert not left.stdout.split()
+
+
+# -- helpers --------------------------------------------------------------------------------
+def deliveries(router, listeners: dict[str, str], sends, kind) -> dict:
+    """Each listener (user -> key expression) subscribes; every sender (user, key, message)
+    puts its message, tagged, every 0.1 s for WINDOW seconds (repeats: a put made before
+    the routes exist is lost). Returns listener -> the set of users heard, and
+    'L/by-key' -> {key: users}."""
+    profile, endpoint = router
+    codec = Codec()
+    got: dict = {u: set() for u in listeners} | {f"{u}/by-key": {} for u in listeners}
+    senders = {user for user, _, _ in sends}
+    with ExitStack() as stack:
+        # separate sessions to listen and to send: a session's own subscribers get its puts
+        # without the router (and its access control) in between
+        ears = {u: stack.enter_context(client(profile, endpoint, u)) for u in listeners}
+        mouths = {u: stack.enter_context(client(profile, endpoint, u)) for u in senders}
+        for user, keyexpr in listeners.items():
+            def on_sample(sample, user=user):
+                msg = codec.decode(sample.payload.to_bytes(), kind)
+                sender = sample.attachment.to_bytes().decode() if sample.attachment else "?"
+                if msg is not None:
+                    got[user].add(sender)
+                    got[f"{user}/by-key"].setdefault(str(sample.key_expr), set()).add(sender)
+            sub = ears[user].declare_subscriber(keyexpr, on_sample)
+            stack.callback(sub.undeclare)
+        deadline = time.monotonic() + WINDOW
+        while time.monotonic() < deadline:
+            for user, key, msg in sends:
+                mouths[user].put(key, codec.encode(msg), attachment=user.encode(),
+                                   encoding=zenoh.Encoding(zb.ENCODING))
+            time.sleep(0.1)
+        time.sleep(0.2)  # the last puts in flight
+    return got
+
+
+def _without_nulls(x):
+    if isinstance(x, dict):
+        return {k: _without_nulls(v) for k, v in x.items() if v is not None}
+    if isinstance(x, list):
+        return [_without_nulls(v) for v in x]
+    return x
+
