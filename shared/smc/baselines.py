@@ -29,7 +29,7 @@ class _BaselinePlanner:
         self.region, self.limits, self.dt = region, limits, dt
         self.n_steps = max(1, int(round(horizon / dt)))
 
-    def warm_up(self) -> None:
+    def warm_up(self, n_vehicles: int = 1) -> None:
         """Nothing to compile."""
 
     def _plan(self, a: np.ndarray, coverage, altitudes, t0) -> Plan:
@@ -51,7 +51,7 @@ class LawnmowerPlanner(_BaselinePlanner):
         self.progress: dict[int, int] = {}
 
     def plan(self, state: VehicleState, coverage, altitudes, n_steps=None, t0=None,
-             ids=None) -> Plan:
+             ids=None, z0=None) -> Plan:
         n = self.n_steps if n_steps is None else n_steps
         ids = list(range(state.n)) if ids is None else list(ids)
         cols = []
@@ -137,7 +137,7 @@ class RandomBilliardPlanner(_BaselinePlanner):
         self.target: dict[int, float] = {}
 
     def plan(self, state: VehicleState, coverage, altitudes, n_steps=None, t0=None,
-             ids=None) -> Plan:
+             ids=None, z0=None) -> Plan:
         n = self.n_steps if n_steps is None else n_steps
         ids = list(range(state.n)) if ids is None else list(ids)
         r, lim, dt = self.region, self.limits, self.dt

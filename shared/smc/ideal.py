@@ -13,8 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from smc.coverage import CoverageState
-from smc.mission import Mission
-from smc.planner import Planner
+from smc.mission import Mission, make_planner
 
 
 @dataclass
@@ -37,7 +36,7 @@ def simulate(mission: Mission, progress: Callable[[float, float], None] | None =
              ) -> SimResult:
     """Fly `mission` for its duration; `progress(t, phi)` is called after every replan."""
     m = mission
-    planner = Planner(m.basis, m.region, m.model, m.limits, m.horizon, m.dt)
+    planner = make_planner(m)
     coverage = CoverageState(m.basis, m.region, m.mu)
     n_total = int(round(m.duration / m.dt))
     per_replan = max(1, int(round(m.replan_period / m.dt)))

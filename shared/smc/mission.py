@@ -32,6 +32,7 @@ class Mission:
     limits: Limits
     start: VehicleState
     altitudes: np.ndarray  # Z_d per vehicle (eq. 33)
+    start_z: np.ndarray  # altitude at the start (default: the layer)
     duration: float
     dt: float
     replan_period: float
@@ -63,7 +64,9 @@ class Mission:
         basis = Basis(sc.coverage.modes)
 
         density = _density(sc, grid, fail)
-        zones = [np.asarray(z.polygon, dtype=float) for z in sc.prior.zero_zones]
+        # no-fly polygons are zero prior too: nothing there to cover, nowhere to fly
+        zones = [np.asarray(z.polygon, dtype=float)
+                 for z in [*sc.prior.zero_zones, *sc.safety.no_fly]]
         if zones:
             density = np.where(priors.zone_mask(grid, zones), 0.0, density)
         if not (density > 0).any():
@@ -84,14 +87,39 @@ class Mission:
                            f"start pose ({s.x}, {s.y}) is outside the region "
                            f"x {list(rs.x)}, y {list(rs.y)}")
         start = _start_state(vs.start[:n], n, region, limits, seed)
+        altitudes = assign_layers(n, vs.altitude, vs.min_vertical_separation)
+        start_z = altitudes.copy()
+        for i, s in enumerate(vs.start[:n]):
+            if s.z is not None:
+                start_z[i] = s.z
         return cls(
             scenario=sc, region=region, grid=grid, basis=basis, density=density, mu=mu,
             zones=zones, model=Model.parse(model or vs.model), limits=limits, start=start,
-            altitudes=assign_layers(n, vs.altitude, vs.min_vertical_separation),
+            altitudes=altitudes, start_z=start_z,
             duration=ms.duration if duration is None else float(duration), dt=ms.dt,
             replan_period=ms.replan_period, horizon=ms.horizon, record_rate=ms.record_rate,
             seed=seed,
         )
+
+
+def make_planner(m: Mission):
+    """The scenario's strategy: SMC (sec. II-III), with the safety filter if the scenario
+    asks for one (smc.safety), or a baseline (smc.baselines)."""
+    from smc.baselines import LawnmowerPlanner, RandomBilliardPlanner
+    from smc.planner import Planner
+    from smc.safety import SafetyFilter
+
+    sc = m.scenario
+    if sc.coordinator.strategy == "lawnmower":
+        return LawnmowerPlanner(m.region, m.limits, sc.sensor.radius, m.n_vehicles,
+                                m.horizon, m.dt)
+    if sc.coordinator.strategy == "random":
+        return RandomBilliardPlanner(m.region, m.limits, m.horizon, m.dt, m.seed)
+    safety = None
+    if sc.safety.enabled:
+        safety = SafetyFilter(sc.safety, m.region, m.model, m.limits, m.dt,
+                              sc.vehicle_sim.climb_rate_max)
+    return Planner(m.basis, m.region, m.model, m.limits, m.horizon, m.dt, safety=safety)
 
 
 def _density(sc: Scenario, grid: Grid, fail) -> np.ndarray:

@@ -4,14 +4,17 @@ each vehicle's time-parameterised trajectory command (eq. 33) at its altitude Z_
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from smc import safe_rollout
 from smc.basis import Basis
 from smc.coverage import CoverageState
 from smc.domain import Region
 from smc.rollout import PX, PY, SPEED, THETA, TURN, rollout
+from smc.safety import SafetyFilter
 from smc.vehicles import Limits, Model, VehicleState
 
 
@@ -42,7 +45,7 @@ class Planner:
     """SMC trajectory generation for one team: the model, its limits, T and dt."""
 
     def __init__(self, basis: Basis, region: Region, model: Model, limits: Limits,
-                 horizon: float, dt: float):
+                 horizon: float, dt: float, safety: SafetyFilter | None = None):
         if horizon <= 0 or dt <= 0:
             raise ValueError("horizon and dt must be positive")
         self.basis = basis
@@ -53,19 +56,32 @@ class Planner:
         self.n_steps = max(1, int(round(horizon / dt)))
         self._lim = limits.scaled(region.scale)
         self._ih = 1.0 / np.sqrt(np.where(basis.k == 0, 1.0, 0.5))  # 1/h_k = ih[k1] ih[k2]
+        self.safety = safety
 
     def plan(self, state: VehicleState, coverage: CoverageState, altitudes,
-             n_steps: int | None = None, t0: float | None = None, ids=None) -> Plan:
+             n_steps: int | None = None, t0: float | None = None, ids=None,
+             z0=None) -> Plan:
         """Roll the model forward under SMC from `state` at mission time t0 (default: the
         coverage state's time), on a copy of the coverage state. (ids: the vehicles' ids,
-        which SMC does not need: the coverage state is shared.)"""
+        which SMC does not need: the coverage state is shared.) With a safety filter, z0
+        are the vehicles' altitudes now (default: at their layers, `altitudes`)."""
         n = self.n_steps if n_steps is None else int(n_steps)
         S = coverage.S.copy()
         kernel_state = self.initial_state(state)
         record = np.empty((n + 1, state.n, 5))
         ax, ay = self.region.extent
-        inside = rollout(int(self.model), n, self.dt, S, coverage.mu, self.basis.Lambda,
-                         self._ih, ax, ay, self._lim, kernel_state, record)
+        args = (coverage.mu, self.basis.Lambda, self._ih, ax, ay, self._lim)
+        if self.safety is not None:
+            S0, ks0 = S.copy(), kernel_state.copy()
+        inside = rollout(int(self.model), n, self.dt, S, *args, kernel_state, record)
+        if self.safety is not None:
+            z_target = np.asarray(altitudes, dtype=float)
+            z, zdot = self.safety.altitudes(z_target if z0 is None else z0, z_target,
+                                            self.dt * np.arange(n + 1))
+            t_start = time.perf_counter()
+            inside = safe_rollout.filtered(self.safety, self.model, self.limits, self.region,
+                                           self.dt, n, S0, args, ks0, record, z, zdot, inside)
+            self.safety.stats.plan_time += time.perf_counter() - t_start
         x, y = self.region.from_scaled(record[:, :, PX], record[:, :, PY])
         L = self.region.scale
         return Plan(
@@ -75,13 +91,16 @@ class Planner:
             inside_time=inside,
         )
 
-    def warm_up(self) -> None:
-        """Load (or compile) the kernel now, not at the first replan of a mission."""
+    def warm_up(self, n_vehicles: int = 1) -> None:
+        """Load (or compile) the kernel (and the safety QP of n vehicles) now, not at the
+        first replan of a mission."""
         S = np.zeros((self.basis.K + 1,) * 2)
         state = np.zeros((1, 7))
         state[0, :2] = 0.5
         rollout(int(self.model), 1, self.dt, S, S, self.basis.Lambda, self._ih, 1.0, 1.0,
                 self._lim, state, np.empty((2, 1, 5)))
+        if self.safety is not None:
+            self.safety.warm_up(n_vehicles)
 
     def initial_state(self, state: VehicleState) -> np.ndarray:
         """Kernel state (px, py, theta, v, omega, alpha, beta), scaled frame.

@@ -112,6 +112,7 @@ class StartSpec(_Spec):
     x: float
     y: float
     heading: float = 0.0
+    z: float | None = None  # start altitude; default: the vehicle's layer (it climbs to it)
 
 
 class VehiclesSpec(_Spec):
@@ -319,6 +320,54 @@ class CoordinatorSpec(_Spec):
             raise ValueError(f"stale_timeout: expected a positive time, got {self.stale_timeout}")
 
 
+class SafetySpec(_Spec):
+    """The planner's safety filter (smc.safety): a control-barrier-function QP that keeps
+    every pair `min_separation` apart in 3D, vehicles inside the geofence and out of no-fly
+    polygons, changing the SMC command as little as possible. Off unless one is asked for."""
+
+    min_separation: float = 0.0  # 3D [length]; 0: pairs are not filtered (layers only)
+    geofence: list[Pair] = []  # convex polygon the vehicles must stay in (mission frame)
+    geofence_margin: float | None = None  # or: the region grown by this much
+    no_fly: list[ZoneSpec] = []  # polygons never to enter (also zero prior)
+    lookahead: float = 8.0  # distance of the controlled point ahead of the vehicle [length]
+    margin: float = 6.0  # added to every distance for tracking error [length]
+    gamma: float = 0.3  # barrier decay rate [1/s]: smaller reacts earlier and more gently
+    period: float = 0.25  # a QP's input is kept this long while it stays safe [s]
+
+    def __post_init__(self) -> None:
+        for name in ("min_separation", "lookahead", "margin"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}: expected a non-negative length, got {v}")
+        if not (math.isfinite(self.gamma) and self.gamma > 0):
+            raise ValueError(f"gamma: expected a positive rate, got {self.gamma}")
+        if not (math.isfinite(self.period) and self.period > 0):
+            raise ValueError(f"period: expected a positive time, got {self.period}")
+        if self.geofence and self.geofence_margin is not None:
+            raise ValueError("geofence: give either a polygon or geofence_margin, not both")
+        if self.geofence:
+            if len(self.geofence) < 3 or not _convex(self.geofence):
+                raise ValueError("geofence: expected a convex polygon of at least 3 vertices")
+        if self.geofence_margin is not None and not (
+                math.isfinite(self.geofence_margin) and self.geofence_margin >= 0):
+            raise ValueError(f"geofence_margin: expected a non-negative length, "
+                             f"got {self.geofence_margin}")
+
+    @property
+    def enabled(self) -> bool:
+        return (self.min_separation > 0 or bool(self.geofence) or bool(self.no_fly)
+                or self.geofence_margin is not None)
+
+
+def _convex(poly: list[Pair]) -> bool:
+    """Is the polygon convex with nonzero area (either orientation)?"""
+    n = len(poly)
+    cross = [(poly[(i + 1) % n][0] - poly[i][0]) * (poly[(i + 2) % n][1] - poly[i][1])
+             - (poly[(i + 1) % n][1] - poly[i][1]) * (poly[(i + 2) % n][0] - poly[i][0])
+             for i in range(n)]
+    return all(c > 0 for c in cross) or all(c < 0 for c in cross)
+
+
 class NetworkSpec(_Spec):
     """The simulated network of the in-process transport (ignored over Zenoh)."""
 
@@ -347,6 +396,7 @@ class Scenario(_Spec):
     sensor: SensorSpec = msgspec.field(default_factory=SensorSpec)
     coordinator: CoordinatorSpec = msgspec.field(default_factory=CoordinatorSpec)
     network: NetworkSpec = msgspec.field(default_factory=NetworkSpec)
+    safety: SafetySpec = msgspec.field(default_factory=SafetySpec)
     targets: TargetsSpec = msgspec.field(default_factory=TargetsSpec)
     fusion: FusionSpec = msgspec.field(default_factory=FusionSpec)
     search: SearchSpec = msgspec.field(default_factory=SearchSpec)
