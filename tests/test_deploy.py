@@ -52,6 +52,12 @@ def test_a_unit_for_every_service_and_entry_points_exist():
         assert exe in scripts, (u, exe)
         if "@" in u:
             assert "--id %i" in cp["Service"]["ExecStart"]
+        if u != "smc-router.service":  # checkpoints for a restart, in systemd's state folder
+            assert "--state ${SMC_STATE}" in cp["Service"]["ExecStart"], u
+            assert cp["Service"]["StateDirectory"] == "smc", u
+    env = dict(line.split("=", 1) for line in (DEPLOY / "smc.env").read_text().splitlines()
+               if line and not line.startswith("#"))
+    assert env["SMC_STATE"].startswith("/var/lib/smc/")
 
 
 def _client_config(tmp: Path, port: int) -> Path:

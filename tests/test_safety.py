@@ -11,7 +11,7 @@ from smc.messages import TruePose
 from smc.mission import Mission, make_planner
 from smc.runtime.simulated import build
 from smc.safety import min_distance_to_polygon, min_pair_distance
-from smc.scenario import ScenarioError, SafetySpec
+from smc.scenario import SafetySpec, ScenarioError
 
 TOWER = [[130.0, 130.0], [170.0, 130.0], [170.0, 170.0], [130.0, 170.0]]
 

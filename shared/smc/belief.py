@@ -150,6 +150,35 @@ class Tracker:
     tracks: list[Track] = field(default_factory=list)
     _next: int = 0
 
+    def state_dict(self) -> dict:
+        """Everything the tracks are, as plain values and arrays (a checkpoint)."""
+        return {"next": self._next, "tracks": [
+            {"ident": t.ident, "x": t.kf.x, "P": t.kf.P, "R": t.kf.R, "llr": t.llr,
+             "p_adversarial": t.p_adversarial, "status": t.status,
+             "detections": t.detections, "looks": t.looks, "weight": t.weight}
+            for t in self.tracks]}
+
+    def load_state_dict(self, d: dict) -> None:
+        """The tracks of a state_dict back (ValueError, KeyError or TypeError if it is
+        not one; then the tracker is left as it was)."""
+        tracks = []
+        for e in d["tracks"]:
+            x, P, R = (np.array(e[k], float) for k in ("x", "P", "R"))
+            if x.shape != (2,) or P.shape != (2, 2) or R.shape != (2, 2):
+                raise ValueError(f"track {e['ident']}: expected x (2,), P and R (2, 2)")
+            if e["status"] not in (TENTATIVE, CONFIRMED, REJECTED):
+                raise ValueError(f"track {e['ident']}: unknown status {e['status']!r}")
+            t = Track.start(int(e["ident"]), x, R)
+            t.kf.P = P
+            t.llr, t.p_adversarial = float(e["llr"]), float(e["p_adversarial"])
+            t.status, t.weight = e["status"], float(e["weight"])
+            t.detections, t.looks = int(e["detections"]), int(e["looks"])
+            tracks.append(t)
+        nxt = int(d["next"])
+        if any(t.ident >= nxt for t in tracks):
+            raise ValueError(f"next track id {nxt} not above every track's")
+        self.tracks, self._next = tracks, nxt
+
     def process_look(self, cx: float, cy: float, radius: float, detections) -> bool:
         """Fold one look (footprint centre, radius, [(x, y, adversarial)]) into the tracks.
         Returns whether any belief changed."""

@@ -2,9 +2,10 @@
 
     smc sim SCENARIO [--vehicles N] [--duration S] [--seed N] [--model M] --out DIR [--ideal]
     smc run SCENARIO [--vehicles N] [--speed X] [--duration S] [--seed N] --out DIR [--secure]
-    smc export LOG.mcap --out DIR
+    smc export LOG.mcap|DIR --out DIR
     smc start --scenario FILE --zenoh CONFIG --mission NAME [--speed X] [--duration S]
     smc service NAME --scenario FILE --zenoh CONFIG [--id N] [--mission NAME] [--log PATH]
+                     [--state DIR]
     smc scenarios
 """
 
@@ -59,7 +60,8 @@ def _parser() -> argparse.ArgumentParser:
     r.set_defaults(func=_cmd_run)
 
     e = sub.add_parser("export", help="the CSV files and figures of an MCAP mission log")
-    e.add_argument("log", type=Path)
+    e.add_argument("log", type=Path, help="the log (LOG.mcap: with its segments LOG.1.mcap, "
+                   "... if the recorder was restarted), or a folder holding mission.mcap")
     e.add_argument("--out", required=True, type=Path)
     e.set_defaults(func=_cmd_export)
 
@@ -372,12 +374,16 @@ def _cmd_bench_coverage(args) -> int:
 
 def _cmd_export(args) -> int:
     from smc.export import export_mcap
+    from smc.records import log_segments
 
-    if not args.log.is_file():
-        print(f"smc: error: {args.log}: no such file", file=sys.stderr)
+    log = args.log / "mission.mcap" if args.log.is_dir() else args.log
+    if not log.is_file():
+        print(f"smc: error: {log}: no such file", file=sys.stderr)
         return 2
-    summary = export_mcap(args.log, args.out)
-    print(f"exported {args.log} ({len(summary['vehicles'])} vehicle(s)) into {args.out}/")
+    summary = export_mcap(log, args.out)
+    n = len(log_segments(log))
+    print(f"exported {log}{f' and its {n - 1} later segment(s)' if n > 1 else ''} "
+          f"({len(summary['vehicles'])} vehicle(s)) into {args.out}/")
     return 0
 
 

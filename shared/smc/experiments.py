@@ -88,7 +88,22 @@ def run_job(job: Job) -> dict:
             "seed": job.seed,
             "time_all_confirmed": "" if s.time_all_confirmed is None
             else f"{s.time_all_confirmed:.1f}",
-            "found_all": int(s.found_all), "false_confirmations": s.false_confirmations}
+            "found_all": int(s.found_all), "false_confirmations": s.false_confirmations,
+            "phi_end": f"{final_phi(sm.sink.messages, m):.6g}"}
+
+
+def final_phi(messages, m) -> float:
+    """phi (eq. 2) at the end, of the true poses flown, against the initial prior: the
+    coverage actually achieved, comparable across settings (the coordinator's own phi is
+    of what it heard, against a prior adapted to its beliefs)."""
+    from smc.coverage import CoverageState
+    from smc.export import MAX_SAMPLE_GAP, collect
+
+    cov = CoverageState(m.basis, m.region, m.mu)
+    for a in collect(messages)[0].by_vehicle.values():
+        dt = np.minimum(np.diff(a[:, 0], append=a[-1, 0]), MAX_SAMPLE_GAP)
+        cov.add_samples(a[:, 1], a[:, 2], dt)
+    return cov.phi
 
 
 def run_all(jobs: list[Job], workers: int | None = None, progress: bool = True) -> list[dict]:
@@ -106,7 +121,7 @@ def run_all(jobs: list[Job], workers: int | None = None, progress: bool = True) 
 
 def write_csv(path: Path, rows: Iterable[dict]) -> None:
     with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=HEADER)
+        w = csv.DictWriter(f, fieldnames=HEADER, extrasaction="ignore")  # the asked header
         w.writeheader()
         w.writerows(rows)
 
@@ -132,6 +147,8 @@ def summary(rows: list[dict], t_f: float = 600.0) -> list[dict]:
         out.append({"setting": setting, "strategy": strategy, "vehicles": n,
                     "missions": len(rs), "q1": q1, "median": med, "q3": q3,
                     "found_all": float(np.mean(np.isfinite(t))),
+                    "phi_end": float(np.median([float(r["phi_end"]) for r in rs]))
+                    if all(r.get("phi_end") for r in rs) else float("nan"),
                     "false_confirmations": sum(int(r["false_confirmations"]) for r in rs)})
     order = {s: i for i, s in enumerate(SETTINGS + tuple(FAULTS))}
     sorder = {s: i for i, s in enumerate(STRATEGIES)}
@@ -145,12 +162,14 @@ def summary_markdown(cells: list[dict]) -> str:
         return "> T_f" if not np.isfinite(x) else f"{x:.0f}"
 
     lines = ["| setting | vehicles | strategy | missions | time to all (s): median [q1, q3] "
-             "| all found by T_f | false confirmations |",
-             "|---|---|---|---|---|---|---|"]
+             "| all found by T_f | false confirmations | phi at T_f (median) |",
+             "|---|---|---|---|---|---|---|---|"]
     for c in cells:
+        phi = c.get("phi_end", float("nan"))
         lines.append(f"| {c['setting']} | {c['vehicles']} | {c['strategy']} | {c['missions']} "
                      f"| {fmt(c['median'])} [{fmt(c['q1'])}, {fmt(c['q3'])}] "
-                     f"| {100 * c['found_all']:.0f} % | {c['false_confirmations']} |")
+                     f"| {100 * c['found_all']:.0f} % | {c['false_confirmations']} "
+                     f"| {'-' if not np.isfinite(phi) else f'{phi:.4f}'} |")
     return "\n".join(lines) + "\n"
 
 

@@ -2,11 +2,13 @@
 commands.csv (commanded trajectory), metric.csv, prior.npz and the figures.
 
 The same code serves `smc sim` (messages in memory), `smc run` and `smc export LOG.mcap`
-(messages read back from the MCAP log, which carries its scenario as an attachment).
+(messages read back from the MCAP log, which carries its scenario as an attachment; every
+segment of it, LOG.mcap, LOG.1.mcap, ..., when the recorder was restarted).
 """
 
 from __future__ import annotations
 
+import logging
 from collections import defaultdict
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -30,6 +32,8 @@ from smc.mission import Mission
 from smc.targets import ground_truth
 
 MAX_SAMPLE_GAP = 0.5  # s, as the coordinator: a longer gap is not coverage
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -229,14 +233,59 @@ def _write_tracks(path: Path, tracks: Tracks) -> None:
 
 
 # -- MCAP --------------------------------------------------------------------------------
+def read_log(path) -> tuple[scenarios.Scenario, list[tuple[float, str, object]]]:
+    """The scenario and every message of a mission's log: all its segments in order
+    (LOG.mcap, LOG.1.mcap, ...: a recorder restarted during the mission writes a new one),
+    each possibly cut short by a kill. `path` is LOG.mcap or a folder holding
+    mission.mcap. A segment of another mission (another name or scenario) is left out,
+    with a warning."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "mission.mcap"
+    segments = records.log_segments(p)
+    if not segments:
+        raise FileNotFoundError(f"{p}: no such mission log")
+    first = _read_segment(segments[0])
+    messages = list(first.messages)
+    for seg in segments[1:]:
+        try:
+            more = _read_segment(seg)
+        except scenarios.ScenarioError as e:
+            log.warning("%s left out: %s", seg, e)
+            continue
+        if (more.scenario_text, more.mission) != (first.scenario_text, first.mission):
+            log.warning("%s left out: a segment of another mission than %s", seg,
+                        segments[0])
+            continue
+        messages.extend(more.messages)
+    return first.scenario(), messages
+
+
 def read_mcap(path) -> tuple[scenarios.Scenario, list[tuple[float, str, object]]]:
-    """The scenario and every message of an MCAP log, also of one cut short by a kill.
+    """The scenario and every message of one MCAP file (one segment), also of one cut
+    short by a kill.
 
     One streaming pass over the records (chunks are opened as they come), so everything
     before a truncation is kept.
     """
+    seg = _read_segment(path)
+    return seg.scenario(), seg.messages
+
+
+@dataclass
+class _Segment:
+    path: Path
+    scenario_text: bytes
+    mission: str | None
+    messages: list[tuple[float, str, object]]
+
+    def scenario(self) -> scenarios.Scenario:
+        return scenarios.loads(self.scenario_text, source=f"{self.path}:scenario.toml")
+
+
+def _read_segment(path) -> _Segment:
     from mcap.exceptions import McapError
-    from mcap.records import Attachment, Channel, Message, Schema
+    from mcap.records import Attachment, Channel, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
 
     decoder = msgspec.json.Decoder(MessageUnion)
@@ -244,6 +293,7 @@ def read_mcap(path) -> tuple[scenarios.Scenario, list[tuple[float, str, object]]
     channels: dict[int, tuple[str, str]] = {}  # id -> (topic, schema name)
     messages: list[tuple[float, str, object]] = []
     scenario_text = None
+    mission = None
     with open(path, "rb") as f:
         try:
             for rec in StreamReader(f, skip_magic=False).records:
@@ -261,14 +311,17 @@ def read_mcap(path) -> tuple[scenarios.Scenario, list[tuple[float, str, object]]
                     schemas[rec.id] = rec.name
                 elif isinstance(rec, Attachment) and rec.name == "scenario.toml":
                     scenario_text = rec.data
+                elif isinstance(rec, Metadata) and rec.name == "mission":
+                    mission = rec.metadata.get("mission")
         except (McapError, EOFError, ValueError, OSError):
             pass  # a log cut short by a kill: keep every complete record before it
     if scenario_text is None:
         raise scenarios.ScenarioError(f"{path}: no scenario.toml attachment in this log")
-    return scenarios.loads(scenario_text, source=f"{path}:scenario.toml"), messages
+    return _Segment(Path(path), bytes(scenario_text), mission, messages)
 
 
 def export_mcap(path, out: Path) -> dict:
-    sc, messages = read_mcap(path)
+    """Every file of a mission from its log (all segments; see read_log)."""
+    sc, messages = read_log(path)
     mission = Mission.from_scenario(sc)
     return write_outputs(messages, mission, out, title=f"{sc.name} (from {Path(path).name})")

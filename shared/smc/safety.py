@@ -88,8 +88,10 @@ class SafetyFilter:
         self.hold = max(1, int(round(spec.period / dt)))  # steps a QP's input is kept
         self.turn_radius = 0.0 if self.model == Model.POINT else limits.v_max / max(
             abs(limits.w_min), abs(limits.w_max))
-        self.fence_rho = self.turn_radius
         self.keep_out_radius = KEEP_OUT_TURN_FACTOR * self.turn_radius
+        # corners rounded wider than the turn-back circle and the margin, so that near a
+        # corner's centre (far from the fence) the barrier is not negative
+        self.fence_rho = self.keep_out_radius + spec.margin
         self.fence = _fence(spec, region, self.fence_rho)  # (inner polygon, its path) or None
         self.no_fly = [np.asarray(z.polygon, dtype=float) for z in spec.no_fly]
         self._no_fly_paths = [MplPath(p) for p in self.no_fly]
@@ -139,7 +141,13 @@ class SafetyFilter:
             a = (2 * gap * scale)[..., None] * nrm
             A[:, P, i] = np.einsum("tpa,tpab->tpb", a, G[:, i])
             A[:, P, j] = -np.einsum("tpa,tpab->tpb", a, G[:, j])
-            b = (-self.gamma * h - 2 * dz * (zdot[:, i] - zdot[:, j])) * scale
+            dzdot = zdot[:, i] - zdot[:, j]
+            b = (-self.gamma * h - 2 * dz * dzdot) * scale
+            # layers at least D apart and not closing: safe whatever either does, so the
+            # row is left out (else the barrier would slow their approach for nothing)
+            apart = (np.abs(dz) >= self.D) & (dz * dzdot >= 0)
+            A[apart] = 0.0
+            b[apart] = -1.0
             A_parts.append(A)
             b_parts.append(b)
         V = np.arange(N)
@@ -147,16 +155,21 @@ class SafetyFilter:
             # the fence with corners rounded to radius rho: one normal per vehicle, turning
             # continuously round a corner, so no two edges ask for opposite turns
             inner, path = self.fence
-            sd, nrm = _outside_distance(p, inner, path)
+            sd, nrm, corner = _outside_distance(p, inner, path)
+            # round a corner the level lines of d curve toward the vehicle: curvature 1 / sd
+            # (capped far inside, where the fence is more than rho / 2 away anyway)
+            kappa = np.where(corner & (sd > 0), 1.0 / np.maximum(sd, 0.5 * self.fence_rho), 0.0)
             A_f, b_f = self._keep_out(self.fence_rho - sd, nrm, c, s,
-                                      self.keep_out_radius)
+                                      self.keep_out_radius, kappa)
             A = np.zeros((T, N, N, 2))
             A[:, V, V] = A_f
             A_parts.append(A)
             b_parts.append(b_f)
         for poly, path in zip(self.no_fly, self._no_fly_paths, strict=True):
-            d, nrm = _outside_distance(p, poly, path)  # signed, positive outside
-            A_z, b_z = self._keep_out(d, -nrm, c, s, self.keep_out_radius)
+            d, nrm, corner = _outside_distance(p, poly, path)  # signed, positive outside
+            # round an obstacle's corner the boundary curves away: curvature -1 / d
+            kappa = np.where(corner & (d > 0), -1.0 / np.maximum(d, 1e-9), 0.0)
+            A_z, b_z = self._keep_out(d, -nrm, c, s, self.keep_out_radius, kappa)
             A = np.zeros((T, N, N, 2))
             A[:, V, V] = A_z
             A_parts.append(A)
@@ -165,14 +178,16 @@ class SafetyFilter:
             return np.zeros((T, 0, N, 2)), np.zeros((T, 0))
         return np.concatenate(A_parts, axis=1), np.concatenate(b_parts, axis=1)
 
-    def _keep_out(self, d, n_out, c, s, radius):
-        """Rows keeping a vehicle at distance d (..., >= margin) from an edge whose
-        forbidden side is n_out (..., 2), headings cos c, sin s.
+    def _keep_out(self, d, n_out, c, s, radius, kappa):
+        """Rows keeping a vehicle at distance d (..., >= margin) from a boundary whose
+        forbidden side is n_out (..., 2), headings cos c, sin s, the boundary's curvature
+        kappa (..., 0 along an edge; the normal turns as the vehicle moves round a corner).
 
         A Dubins vehicle heading out at sin(a) = n_out . e can still turn back within
-        R (1 - cos a), R = v_max / omega_max, so h = d - margin - R (1 - cos a) for a > 0:
-        turning back at full rate keeps h' = 0, a QP answer always exists. The point mass
-        stops at once: h = d - margin. Returns per-vehicle coefficients (..., 2) and b."""
+        R (1 - cos a), so h = d - margin - R (1 - cos a) for a > 0. With R twice the
+        smallest turn radius, turning back at full rate makes h' >= 0 along an edge and
+        round a corner of radius >= R, so the QP has an answer for one boundary alone. The
+        point mass stops at once: h = d - margin. Returns coefficients (..., 2) and b."""
         if self.model == Model.POINT:
             h = d - self.spec.margin
             return -n_out, -self.gamma * h
@@ -181,8 +196,9 @@ class SafetyFilter:
         sgn = np.where(across >= 0, 1.0, -1.0)  # turning against it takes the heading in
         pos = np.maximum(out, 0.0)
         h = d - self.spec.margin - radius * (1 - np.sqrt(np.maximum(1 - pos ** 2, 0)))
-        # h' = -v sin a - R sin a sgn omega (the turn term only while heading out)
-        A = np.stack([-out, -radius * pos * sgn], axis=-1)
+        # h' = -v sin a - R (sin a / cos a) d(sin a)/dt while heading out, with
+        # d(sin a)/dt = kappa v cos^2 a + omega (n_out . e_perp) and cos a = |n_out . e_perp|
+        A = np.stack([-out - radius * pos * np.abs(across) * kappa, -radius * pos * sgn], axis=-1)
         return A, -self.gamma * h
 
     def broken(self, A: np.ndarray, b: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -329,8 +345,9 @@ def fence_polygon(spec: SafetySpec, region: Region) -> np.ndarray | None:
 
 
 def _outside_distance(q: np.ndarray, poly: np.ndarray, path: MplPath):
-    """Signed distance of points q (..., 2) to a polygon (positive outside) and the unit
-    direction in which it grows (away from the nearest boundary point)."""
+    """Signed distance of points q (..., 2) to a polygon (positive outside), the unit
+    direction in which it grows (away from the nearest boundary point), and whether that
+    point is a vertex."""
     a = poly
     e = np.roll(poly, -1, axis=0) - poly
     rel = q[..., None, :] - a  # (..., E, 2)
@@ -343,7 +360,8 @@ def _outside_distance(q: np.ndarray, poly: np.ndarray, path: MplPath):
     inside = path.contains_points(q.reshape(-1, 2)).reshape(q.shape[:-1])
     sign = np.where(inside, -1.0, 1.0)
     nrm = sign[..., None] * vec / np.maximum(d, 1e-9)[..., None]
-    return sign * d, nrm
+    t = np.take_along_axis(s, k[..., None], axis=-1)[..., 0]
+    return sign * d, nrm, (t <= 0.0) | (t >= 1.0)
 
 
 def min_distance_to_polygon(x, y, poly) -> np.ndarray:

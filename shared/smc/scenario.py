@@ -314,10 +314,14 @@ class SearchSpec(_Spec):
 class CoordinatorSpec(_Spec):
     strategy: Literal["smc", "lawnmower", "random"] = "smc"  # how the vehicles are steered
     stale_timeout: float = 2.0  # drop a vehicle from planning after this long silent [s]
+    reorder_window: float = 1.5  # state reports wait this long to be counted in order [s]
 
     def __post_init__(self) -> None:
         if not (self.stale_timeout > 0 and math.isfinite(self.stale_timeout)):
             raise ValueError(f"stale_timeout: expected a positive time, got {self.stale_timeout}")
+        if not (self.reorder_window >= 0 and math.isfinite(self.reorder_window)):
+            raise ValueError(f"reorder_window: expected a non-negative time, "
+                             f"got {self.reorder_window}")
 
 
 class SafetySpec(_Spec):

@@ -9,6 +9,10 @@
 The ground truth lives only here (and in the scenario): a target in the footprint is
 detected with p_d of its terrain, measured with noise Q_s, classified right with
 p_class_correct; false alarms come at a Poisson rate per look (sec. IV, ATR abstraction).
+
+Restarts: nothing to restore but the look counter (seq) and the random draws: with a state
+folder a restarted sensor goes on from the last seq and seeds its generator with its
+restart count, so it does not repeat the looks it already made.
 """
 
 from __future__ import annotations
@@ -35,6 +39,12 @@ class AtrSensor(Service):
         ctx.bus.subscribe(ctx.keys.truth(ctx.ident), TruePose, self.on_pose)
 
     def start(self) -> None:
+        r = self.ctx.restore()
+        if r is not None and isinstance(r.data.get("seq"), int):
+            self.seq = r.data["seq"] + 1  # one skipped: a look after the checkpoint is not
+            self.rng = self.ctx.rng(self.role)  # reused; draws seeded with the restart count
+            self.ctx.log.info("sensor %d: restart %d, looks go on from seq %d",
+                              self.ctx.ident, r.restarts + 1, self.seq)
         self.ctx.clock.every(1.0 / self.spec.look_rate, self.look)
 
     def on_pose(self, key: str, pose: TruePose) -> None:
@@ -54,3 +64,4 @@ class AtrSensor(Service):
             radius=self.radius,  # what the system believes; the truth may be smaller
             detections=[Detection(x=x, y=y, adversarial=a) for x, y, a in found]))
         self.seq += 1
+        self.ctx.checkpoint({"seq": self.seq})

@@ -10,23 +10,37 @@
                 [search] w0, adapt
 
 Each state report is a sample of the coverage C_t (eq. 1) standing for the time until the
-vehicle's next report. A vehicle whose liveliness token vanishes is dropped at once; one
-that is alive but silent for stale_timeout is left out of planning until it reports again.
+vehicle's next report; reports wait [coordinator] reorder_window to be counted in time
+order (a late one is not lost), and the planner sees the waiting ones provisionally. A
+vehicle whose liveliness token vanishes is dropped at once; one that is alive but silent
+for stale_timeout is left out of planning until it reports again.
 
 The search prior adapts to the beliefs (eq. 28-29), recomputed only when they change, from
 closed-form coefficients of each target's Gaussian. The coverage flown so far is kept:
 S_k = (c_k - mu_k) N t with c_k N t unchanged (CoverageState.set_prior), so vehicles are
 steered to where the new prior exceeds what has already been covered.
+
+Restarts: with a state folder the coordinator checkpoints after every replan the coverage
+state (S_k, mu_k as adapted, t, N t), the beliefs it adapted to, its command seq, replan
+count and altitude layers; a restarted one restores them, so phi goes on from where it was
+and commands from a higher seq. Meanwhile the vehicles loiter (no fresh command), and
+what they fly then is not counted as coverage; nor is what was flown since the last
+checkpoint (at most one replan period). Vehicles and beliefs come back by themselves:
+liveliness history, the next state reports, fusion's next beliefs (or the checkpointed).
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
+from smc import checkpoint
 from smc.adapted_prior import adapted, gaussian_coefficients
 from smc.coverage import CoverageState
 from smc.messages import MissionStatus, TargetBeliefs, TrajectoryCommand, VehicleState
-from smc.planner import Planner
+from smc.mission import make_planner
+from smc.report_order import ReportOrder
 from smc.runtime.bus import key_id
 from smc.runtime.service import Context, Service
 from smc.vehicles import VehicleState as PlanState
@@ -43,7 +57,7 @@ class Coordinator(Service):
         m = ctx.mission
         self.strategy = m.scenario.coordinator.strategy
         self.planner = make_planner(m)
-        self.planner.warm_up()
+        self.planner.warm_up(m.n_vehicles)
         self.coverage = CoverageState(m.basis, m.region, m.mu)
         self.layers = {i: float(z) for i, z in enumerate(m.altitudes)}
         self.stale = m.scenario.coordinator.stale_timeout
@@ -56,7 +70,8 @@ class Coordinator(Service):
         self.search = m.scenario.search
         self.replans = 0
         self.seq = 0
-        self._pending: list[tuple[float, float, float]] = []  # (x, y, dt) coverage samples
+        # state reports in time order before they count as coverage (late ones too)
+        self.reports = ReportOrder(m.scenario.coordinator.reorder_window, MAX_SAMPLE_GAP)
         self._every = max(1, int(round(1.0 / (COMMAND_RATE * m.dt))))
         k = ctx.keys
         ctx.bus.subscribe(k.state(), VehicleState, self.on_state)
@@ -64,9 +79,41 @@ class Coordinator(Service):
         ctx.bus.watch_alive(k.alive("vehicle-sim"), self.on_alive)
 
     def start(self) -> None:
+        self._restore()
         m = self.ctx.mission
         # first replan shortly after the vehicles' first reports, then every period
         self.ctx.clock.every(m.replan_period, self.replan, first=0.1 * m.replan_period)
+
+    def _restore(self) -> None:
+        r = self.ctx.restore()
+        if r is None:
+            return
+        d, cov = r.data, self.coverage
+        try:
+            S, mu = (checkpoint.array(d[k], cov.S.shape) for k in ("S", "mu"))
+            t, vehicle_time = float(d["t"]), float(d["vehicle_time"])
+            beliefs = None if d["beliefs"] is None else \
+                self.ctx.bus.codec.decode(bytes(d["beliefs"]), TargetBeliefs)
+            seq, replans = int(d["seq"]), int(d["replans"])
+            layers = {int(i): float(z) for i, z in d["layers"].items()}
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            self.ctx.log.warning("checkpoint unusable (%s): clean start", e)
+            return
+        cov.S, cov.mu, cov.t, cov.vehicle_time = S, mu, t, vehicle_time
+        if self.beliefs is None and beliefs is not None:  # else newer ones came already
+            self.beliefs, self._beliefs_dirty = beliefs, bool(d.get("beliefs_dirty"))
+        self.seq, self.replans, self.layers = seq + 1, replans, layers  # seq: above any sent
+        self.ctx.log.info("restored the coverage state of t=%.3f from the checkpoint "
+                          "(restart %d): phi %.6g, %d replans, commands from seq %d", r.t,
+                          r.restarts + 1, cov.phi, replans, self.seq)
+
+    def _checkpoint(self) -> None:
+        cov = self.coverage
+        self.ctx.checkpoint({
+            "S": cov.S, "mu": cov.mu, "t": cov.t, "vehicle_time": cov.vehicle_time,
+            "beliefs": None if self.beliefs is None else self.ctx.bus.codec.encode(self.beliefs),
+            "beliefs_dirty": self._beliefs_dirty, "seq": self.seq, "replans": self.replans,
+            "layers": self.layers})
 
     # -- inputs ----------------------------------------------------------------------------
     def on_alive(self, key: str, alive: bool) -> None:
@@ -79,6 +126,9 @@ class Coordinator(Service):
         elif not alive and i in self.live:
             self.live.discard(i)
             self.latest.pop(i, None)
+            x, y, dt = self.reports.drop(i)  # what it flew until it left is coverage
+            if len(dt):
+                self.coverage.add_samples(x, y, dt)
             self.ctx.log.info("vehicle %d left: dropped from the shared coverage, now %s", i,
                               sorted(self.live))
 
@@ -86,12 +136,10 @@ class Coordinator(Service):
         i = st.vehicle
         if key_id(key, -2) != i or i not in self.live:
             return
+        self.reports.add(i, st.t, st.x, st.y)  # coverage, in time order, whenever it came
         prev = self.latest.get(i)
-        if prev is not None:
-            if st.t <= prev.t:
-                return  # stale or duplicate report
-            self._pending.append((prev.x, prev.y, min(st.t - prev.t, MAX_SAMPLE_GAP)))
-        self.latest[i] = st
+        if prev is None or st.t > prev.t:  # planning starts from the newest
+            self.latest[i] = st
 
     def on_beliefs(self, key: str, beliefs: TargetBeliefs) -> None:
         last = self.beliefs
@@ -125,10 +173,9 @@ class Coordinator(Service):
     # -- replanning -------------------------------------------------------------------------
     def replan(self) -> None:
         now = self.ctx.clock.now()
-        if self._pending:
-            x, y, dt = np.array(self._pending).T
+        x, y, dt = self.reports.take(now)
+        if len(dt):
             self.coverage.add_samples(x, y, dt)
-            self._pending.clear()
         if self._beliefs_dirty:
             self._adapt_prior()
         ids = [i for i in sorted(self.live)
@@ -139,6 +186,8 @@ class Coordinator(Service):
         self.ctx.bus.publish(self.ctx.keys.status(), MissionStatus(
             t=now, phi=_finite_or_none(self.coverage.phi), live=sorted(self.live),
             altitudes=[self._layer(i) for i in sorted(self.live)], replans=self.replans))
+        if self.ctx.state is not None:
+            self._checkpoint()
 
     def _plan_and_command(self, ids: list[int], now: float) -> None:
         sts = [self.latest[i] for i in ids]
@@ -150,7 +199,8 @@ class Coordinator(Service):
         y = np.array([s.y for s in sts]) + speed * np.sin(heading) * lag
         state = PlanState(x, y, heading, speed, np.array([s.turn_rate for s in sts]))
         z = [self._layer(i) for i in ids]
-        plan = self.planner.plan(state, self.coverage, z, t0=now, ids=ids)
+        z_now = np.array([s.z for s in sts])
+        plan = self.planner.plan(state, self._coverage_now(), z, t0=now, ids=ids, z0=z_now)
         # ~COMMAND_RATE samples per second, always with the plan's last one
         n = len(plan.t)
         keep = list(range(0, n, self._every))
@@ -165,23 +215,19 @@ class Coordinator(Service):
         self.seq += 1
         self.replans += 1
 
+    def _coverage_now(self) -> CoverageState:
+        """The coverage counted, plus the reports still waiting to be put in order."""
+        x, y, dt = self.reports.provisional()
+        if not len(dt):
+            return self.coverage
+        cov = dataclasses.replace(self.coverage, S=self.coverage.S.copy())
+        cov.add_samples(x, y, dt)
+        return cov
+
     def _layer(self, i: int) -> float:
         if i not in self.layers:  # a vehicle the scenario did not list: reuse layers in turn
             self.layers[i] = list(self.layers.values())[i % len(self.layers)]
         return self.layers[i]
-
-
-def make_planner(m):
-    """The scenario's strategy: SMC (sec. II-III), or a baseline (smc.baselines)."""
-    from smc.baselines import LawnmowerPlanner, RandomBilliardPlanner
-
-    strategy = m.scenario.coordinator.strategy
-    if strategy == "lawnmower":
-        return LawnmowerPlanner(m.region, m.limits, m.scenario.sensor.radius, m.n_vehicles,
-                                m.horizon, m.dt)
-    if strategy == "random":
-        return RandomBilliardPlanner(m.region, m.limits, m.horizon, m.dt, m.seed)
-    return Planner(m.basis, m.region, m.model, m.limits, m.horizon, m.dt)
 
 
 def _finite_or_none(v: float) -> float | None:

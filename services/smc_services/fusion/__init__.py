@@ -2,12 +2,18 @@
 
     subscribes  smc/<m>/sensor/*/look     Look (empty looks too: absence is evidence)
     publishes   smc/<m>/fusion/targets    TargetBeliefs, at start and whenever they change
+                                          (the last again, same seq, after 2 s unchanged)
     parameters  [fusion] P_dreq (split over max_tracks), alpha, gate, thresholds of eq. 30;
                 [sensor] p_detect (and zones), position_noise, p_class_correct,
                 false_alarm_rate: the sensor model fusion assumes
 
 Per track: association by Mahalanobis gating, location by RLS (filterpy), detection by
 SPRT over every covering look, class by Bayes, and the weight of eq. 30.
+
+Restarts: with a state folder the tracks (estimates, covariances, SPRT statistics, class
+posteriors, ids) are checkpointed with every TargetBeliefs published, just before it, so
+a restarted fusion publishes the tracks the dead one last told, with a higher seq. Looks
+that arrive while it is down are lost (their evidence is missing from the SPRT).
 """
 
 from __future__ import annotations
@@ -33,6 +39,9 @@ def tracker_for(scenario) -> Tracker:
         thresholds=WeightThresholds(f.trace_threshold, f.class_entropy_threshold)))
 
 
+REPEAT_PERIOD = 2.0  # s without a change after which the last beliefs are sent again
+
+
 class Fusion(Service):
     role = "fusion"
 
@@ -41,12 +50,40 @@ class Fusion(Service):
         self.tracker = tracker_for(ctx.mission.scenario)
         self.looks = 0
         self.seq = 0
+        self._started = False
+        self._last: TargetBeliefs | None = None
         ctx.bus.subscribe(ctx.keys.look(), Look, self.on_look)
 
     def start(self) -> None:
+        self._restore()
+        self._started = True
         self.publish()
+        # the last beliefs again, unchanged (same seq), if nothing newer went out: a lost
+        # message would otherwise leave the coordinator on old beliefs until the next change
+        self.ctx.clock.every(REPEAT_PERIOD, self._repeat)
+
+    def _repeat(self) -> None:
+        if self._last is not None and self.ctx.clock.now() - self._last.t >= REPEAT_PERIOD:
+            self.ctx.bus.publish(self.ctx.keys.targets(), self._last)
+
+    def _restore(self) -> None:
+        r = self.ctx.restore()
+        if r is None:
+            return
+        try:
+            self.tracker.load_state_dict(r.data["tracker"])
+            seq, looks = int(r.data["seq"]), int(r.data["looks"])
+        except (KeyError, TypeError, ValueError) as e:
+            self.ctx.log.warning("checkpoint unusable (%s): clean start", e)
+            return
+        self.seq, self.looks = seq + 1, looks  # above whatever the dead one published
+        self.ctx.log.info("restored %d track(s) from the checkpoint of t=%.3f (restart %d); "
+                          "beliefs go on from seq %d", len(self.tracker.tracks), r.t,
+                          r.restarts + 1, self.seq)
 
     def on_look(self, key: str, look: Look) -> None:
+        if not self._started:  # a restarted fusion hears looks before its clock runs
+            return
         self.looks += 1
         dets = [(d.x, d.y, d.adversarial) for d in look.detections]
         if self.tracker.process_look(look.x, look.y, look.radius, dets):
@@ -58,6 +95,9 @@ class Fusion(Service):
             cov=(float(t.P[0, 0]), float(t.P[0, 1]), float(t.P[1, 1])),
             p_detect=float(t.p_detect), p_adversarial=float(t.p_adversarial),
             status=t.status, weight=float(t.weight)) for t in self.tracker.tracks]
-        self.ctx.bus.publish(self.ctx.keys.targets(), TargetBeliefs(
-            seq=self.seq, t=self.ctx.clock.now(), tracks=tracks))
+        if self.ctx.state is not None:
+            self.ctx.checkpoint({"seq": self.seq, "looks": self.looks,
+                                 "tracker": self.tracker.state_dict()})
+        self._last = TargetBeliefs(seq=self.seq, t=self.ctx.clock.now(), tracks=tracks)
+        self.ctx.bus.publish(self.ctx.keys.targets(), self._last)
         self.seq += 1

@@ -3,22 +3,21 @@
     subscribes  smc/<m>/**                       every valid message
                 liveliness smc/<m>/alive/**      joins and leaves, as `alive` events
     writes      an MCAP file (option `path`): one channel per key, JSON messages with JSON
-                schemas, the scenario as an attachment; flushed at least once a second of
-                wall time, so a killed mission loses at most a second of record.
+                schemas, the scenario as an attachment; written through (unchunked, every
+                message handed to the kernel as it is recorded), so a SIGKILL loses no
+                message it has handled, only the file's footer. A restarted recorder writes
+                a new segment (LOG.1.mcap, ...) and never overwrites; `smc export LOG.mcap`
+                reads every segment in order.
 
 In the in-process simulator the same service writes to a `MemorySink` instead.
 """
 
 from __future__ import annotations
 
-import time
-
 from smc.runtime.service import Context, Service
 from smc_services.recorder.sinks import McapSink, MemorySink
 
 __all__ = ["McapSink", "MemorySink", "Recorder"]
-
-FLUSH_PERIOD = 0.5  # wall seconds between flushes (at most one second is required)
 
 
 class Recorder(Service):
@@ -32,28 +31,37 @@ class Recorder(Service):
             if not path:
                 raise ValueError("the recorder needs a log path (--log PATH)")
             sink = McapSink(path, ctx.mission.scenario, ctx.keys.mission)
+            ctx.log.info("recording into %s", sink.path)
         self.sink = sink
         self.count = 0
-        self._last_flush = time.monotonic()
+        # before the go the clock does not run: what comes is stamped when it starts (a
+        # restarted recorder joins mid-mission; its first messages are not at time 0)
+        self._early: list | None = []
         ctx.bus.subscribe(ctx.keys.everything(), None, self.on_message)
         ctx.bus.watch_alive(ctx.keys.alive_all(), self.on_alive)
 
     def start(self) -> None:
-        self.ctx.clock.every(1.0, self._maybe_flush)
+        self._write_early()
 
     def on_message(self, key: str, msg) -> None:
-        self.sink.write(self.ctx.clock.now(), key, msg)
         self.count += 1
-        self._maybe_flush()
+        if self._early is not None:
+            self._early.append((self.sink.write, key, msg))
+        else:
+            self.sink.write(self.ctx.clock.now(), key, msg)
 
     def on_alive(self, key: str, alive: bool) -> None:
-        self.sink.write_alive(self.ctx.clock.now(), key, alive)
+        if self._early is not None:
+            self._early.append((self.sink.write_alive, key, alive))
+        else:
+            self.sink.write_alive(self.ctx.clock.now(), key, alive)
 
-    def _maybe_flush(self) -> None:
-        now = time.monotonic()
-        if now - self._last_flush >= FLUSH_PERIOD:
-            self.sink.flush()
-            self._last_flush = now
+    def _write_early(self) -> None:
+        early, self._early = self._early or [], None
+        t = self.ctx.clock.now()
+        for write, key, what in early:
+            write(t, key, what)
 
     def stop(self) -> None:
+        self._write_early()  # a mission that never started keeps what it heard
         self.sink.close()

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import json
 import time
-from pathlib import Path
 
 import msgspec
 from mcap.writer import CompressionType, Writer
 
+from smc import records
 from smc import scenario as scenarios
 from smc.messages import ALL_TYPES, json_schema
 
@@ -39,13 +39,24 @@ class MemorySink:
 
 
 class McapSink:
-    """An MCAP log: a JSON channel per key with the message type's JSON schema."""
+    """An MCAP log: a JSON channel per key with the message type's JSON schema.
+
+    Written through: unchunked, every record handed to the kernel as it is written (the
+    file flushed after each), so a SIGKILL loses nothing the recorder has handled; only
+    the footer (the summary, an index that readers do without) is missing then. Never over
+    an existing log: if `path` exists (a recorder restarted during the mission) it writes
+    the next segment, LOG.1.mcap, LOG.2.mcap, ... (`records.log_segments` lists them).
+    """
 
     def __init__(self, path, scenario: scenarios.Scenario, mission: str):
-        self.path = Path(path)
+        self.path = records.next_segment(path)
+        self.segment = len(records.log_segments(path))  # 0 for LOG.mcap itself
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")  # noqa: SIM115 (closed in close())
-        self._w = Writer(self._file, compression=CompressionType.NONE, chunk_size=256 * 1024)
+        # exclusive: never replaces a segment. Buffered, and flushed after every record
+        # (mcap wraps an unbuffered file in a BufferedWriter of its own that it never
+        # flushes: the footer and the last 8 KiB were lost even at a clean close)
+        self._file = open(self.path, "xb")  # noqa: SIM115 (closed in close())
+        self._w = Writer(self._file, compression=CompressionType.NONE, use_chunking=False)
         self._w.start(profile="", library="smc-search")
         self._enc = msgspec.json.Encoder()
         self._schemas = {
@@ -60,7 +71,8 @@ class McapSink:
         now = time.time_ns()
         self._w.add_attachment(create_time=now, log_time=now, name="scenario.toml",
                                media_type="application/toml", data=scenarios.dumps(scenario))
-        self._w.add_metadata("mission", {"mission": mission, "scenario": scenario.name})
+        self._w.add_metadata("mission", {"mission": mission, "scenario": scenario.name,
+                                         "segment": str(self.segment)})
         self._w.flush()
         self._closed = False
 
@@ -78,6 +90,7 @@ class McapSink:
         ns = int(round(t * 1e9))
         self._w.add_message(channel_id=ch, log_time=ns, publish_time=ns,
                             data=self._enc.encode(msg))
+        self._file.flush()  # written through: to the kernel now, not at a later flush
 
     def write_alive(self, t: float, key: str, alive: bool) -> None:
         if self._closed:
@@ -86,6 +99,7 @@ class McapSink:
         ns = int(round(t * 1e9))
         self._w.add_message(channel_id=ch, log_time=ns, publish_time=ns,
                             data=self._enc.encode({"key": key, "alive": alive, "t": t}))
+        self._file.flush()
 
     def flush(self) -> None:
         if not self._closed:

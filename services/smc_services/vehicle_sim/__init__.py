@@ -10,6 +10,13 @@
 Modes, as PX4's failsafes: waiting (no command yet, holds its velocity), tracking, loiter
 (command stale for longer than command_timeout: holds where it is), rtl (T_f spent: returns
 to its start), landing, landed.
+
+Restarts: the simulated vehicle's physics lives in this process, but a real vehicle keeps
+flying while its companion process restarts. So with a state folder the simulator
+checkpoints the vehicle (state vector, wind, mode, loiter point, the command in effect and
+those pending) every CHECKPOINT_PERIOD of mission time, and a restarted one flies on from
+the checkpoint to now under the same autopilot logic (the command in effect to its end,
+then loiter once it is stale) instead of reappearing at its start pose.
 """
 
 from __future__ import annotations
@@ -20,8 +27,11 @@ from collections import deque
 import numpy as np
 
 from smc import autopilot as ap
+from smc import checkpoint
 from smc.messages import TrajectoryCommand, TruePose, VehicleState
 from smc.runtime.service import Context, Service
+
+CHECKPOINT_PERIOD = 1.0  # s of mission time between checkpoints (with a state folder)
 
 
 class VehicleSim(Service):
@@ -43,7 +53,7 @@ class VehicleSim(Service):
                      self.spec.wind_speed * math.sin(wind_dir))
         s = np.zeros(ap.STATE_SIZE)
         h, v0 = m.start.heading[i], m.start.speed[i]
-        s[ap.X], s[ap.Y], s[ap.Z] = m.start.x[i], m.start.y[i], m.altitudes[i]
+        s[ap.X], s[ap.Y], s[ap.Z] = m.start.x[i], m.start.y[i], m.start_z[i]
         s[ap.VX] = v0 * math.cos(h) - self.wind[0]  # air velocity giving ground speed v0
         s[ap.VY] = v0 * math.sin(h) - self.wind[1]
         s[ap.HEADING] = h
@@ -61,17 +71,28 @@ class VehicleSim(Service):
         self._last_heading = h
         self._empty = np.zeros(2)
         self._truth_key, self._state_key = ctx.keys.truth(i), ctx.keys.state(i)
+        self._saved_t = -math.inf
+        self._started = False
         ap.fly(s.copy(), 1, 0.01, 0.0, ap.HOLD_VELOCITY, *(self._empty,) * 7, 0.0, 0.0, 0.0,
                0.0, 0.0, 0.0, np.zeros((1, 2)), self.params)  # load the kernel now
         ctx.bus.subscribe(ctx.keys.command(i), TrajectoryCommand, self.on_command)
 
     # -- interface -----------------------------------------------------------------------
     def start(self) -> None:
-        self.t = self.ctx.clock.now()
-        self._publish()
+        self._started = True
+        if self._restore():  # fly on from the checkpoint to now, a state period at a time
+            period, now = 1.0 / self.spec.state_rate, self.ctx.clock.now()
+            while self.t < now - period:
+                self._advance(self.t + period)
+            self.tick()
+        else:
+            self.t = self.ctx.clock.now()
+            self._publish()
         self.ctx.clock.every(1.0 / self.spec.state_rate, self.tick)
 
     def on_command(self, key: str, cmd: TrajectoryCommand) -> None:
+        if not self._started:  # a restarted simulator hears commands before its clock runs
+            return
         now = self.ctx.clock.now()
         if cmd.vehicle != self.ctx.ident or cmd.t[-1] < now or cmd.issued <= self.last_issued:
             # another vehicle's, already over, or older than one we have (a reordering
@@ -84,7 +105,13 @@ class VehicleSim(Service):
         self.last_rx = now
 
     def tick(self) -> None:
-        t_end = self.ctx.clock.now()
+        self._advance(self.ctx.clock.now())
+        self._publish()
+        if self.t - self._saved_t >= CHECKPOINT_PERIOD:
+            self._checkpoint()
+
+    def _advance(self, t_end: float) -> None:
+        """Fly from self.t to t_end, taking up pending commands as they become active."""
         while self.t < t_end - 1e-12:
             nxt = self.pending[0][0] if self.pending else math.inf
             seg_end = min(t_end, nxt) if nxt > self.t else self.t
@@ -93,7 +120,47 @@ class VehicleSim(Service):
                 self.t = seg_end
             while self.pending and self.pending[0][0] <= self.t + 1e-12:
                 _, self.active, self.z_ref = self.pending.popleft()
-        self._publish()
+
+    # -- restarts ----------------------------------------------------------------------------
+    def _checkpoint(self) -> None:
+        self._saved_t = self.t
+        self.ctx.checkpoint({
+            "t": self.t, "state": self.state, "wind": list(self.wind), "mode": self.mode,
+            "hold": list(self.hold), "z_ref": self.z_ref, "last_rx": self.last_rx,
+            "last_issued": self.last_issued,
+            "active": None if self.active is None else list(self.active),
+            "pending": [[t, list(ref), z] for t, ref, z in self.pending]})
+
+    def _restore(self) -> bool:
+        """The vehicle as it was at the last checkpoint of this mission, if there is one."""
+        r = self.ctx.restore()
+        if r is None:
+            return False
+        d = r.data
+        try:
+            state = checkpoint.array(d["state"], (ap.STATE_SIZE,))
+            active = None if d["active"] is None else _reference(d["active"])
+            pending = deque((float(t), _reference(ref), float(z)) for t, ref, z in d["pending"])
+            wind, hold = tuple(map(float, d["wind"])), tuple(map(float, d["hold"]))
+            mode = str(d["mode"])
+            t, z_ref = float(d["t"]), float(d["z_ref"])
+            last_rx = None if d["last_rx"] is None else float(d["last_rx"])
+            last_issued = float(d["last_issued"])
+        except (KeyError, TypeError, ValueError) as e:
+            self.ctx.log.warning("vehicle %d: checkpoint unusable (%s): clean start",
+                                 self.ctx.ident, e)
+            return False
+        self.state, self.active, self.pending, self.wind, self.hold = (state, active, pending,
+                                                                       wind, hold)
+        self.mode, self.t, self.z_ref, self.last_rx, self.last_issued = (mode, t, z_ref,
+                                                                         last_rx, last_issued)
+        self._saved_t = t
+        self.rng = self.ctx.rng(self.role)  # seeded anew with the restart count
+        self.ctx.log.info("vehicle %d: restored from its checkpoint at t=%.3f (x=%.3f, "
+                          "y=%.3f, %s, restart %d); flying on to t=%.3f", self.ctx.ident, t,
+                          state[ap.X], state[ap.Y], mode, r.restarts + 1,
+                          self.ctx.clock.now())
+        return True
 
     # -- flight ----------------------------------------------------------------------------
     def _fly(self, t0: float, t1: float) -> None:
@@ -172,3 +239,11 @@ class VehicleSim(Service):
             heading=math.remainder(heading + spec.noise_heading * n[3], math.tau),
             speed=max(0.0, speed + spec.noise_velocity * n[4]), turn_rate=turn, vz=s[ap.VZ],
             mode=self.mode))
+
+
+def _reference(arrays) -> tuple:
+    """A restored command reference: the 7 arrays (t, x, y, vx, vy, ax, ay), equal lengths."""
+    ref = tuple(checkpoint.array(a) for a in arrays)
+    if len(ref) != 7 or len({a.shape for a in ref}) != 1 or ref[0].ndim != 1:
+        raise ValueError("a command reference: expected 7 arrays of one length")
+    return ref

@@ -5,7 +5,9 @@ scouting off) and every service as its own client process; the launcher waits un
 liveliness token is up, announces the mission start (the shared, sped-up clock), shows
 progress, stops everything cleanly at the end or on Ctrl-C, and fails naming the service
 if one dies. Logs go to DIR/logs; the record to DIR/mission.mcap, then the same files as
-`smc sim` (plus commands.csv and tracking.png) are exported from it.
+`smc sim` (plus commands.csv and tracking.png) are exported from it. Services checkpoint
+into DIR/state; `Mission.restart` respawns a killed one, which rejoins the running
+mission and restores its checkpoint (a restarted recorder writes DIR/mission.1.mcap, ...).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from smc import records
 from smc import scenario as scenarios
 from smc.messages import Codec, MissionStart, MissionStatus
 from smc.runtime import zenoh_bus as zb
@@ -42,6 +45,8 @@ class Proc:
     popen: subprocess.Popen
     log: Path
     expected_exit: bool = False
+    argv: list[str] = field(default_factory=list)  # what it was started with (a restart too)
+    restarts: int = 0
 
 
 @dataclass
@@ -67,30 +72,53 @@ class Launch:
     def mcap(self) -> Path:
         return self.out / "mission.mcap"
 
+    @property
+    def state_dir(self) -> Path:
+        """Where the services keep their checkpoints (smc/checkpoint.py)."""
+        return self.out / "state"
+
     def expected(self) -> list[tuple[str, int]]:
         ids = range(self.n_vehicles)
         return ([("recorder", 0), ("fusion", 0), ("coordinator", 0)]
                 + [("atr-sensor", i) for i in ids] + [("vehicle-sim", i) for i in ids])
 
     # -- processes ---------------------------------------------------------------------------
-    def spawn(self, name: str, argv: list[str], role: str = "", ident: int = 0) -> Proc:
+    def spawn(self, name: str, argv: list[str], role: str = "", ident: int = 0,
+              restarts: int = 0) -> Proc:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log = self.log_dir / f"{name}.log"
-        with open(log, "wb") as f:
+        with open(log, "ab" if restarts else "wb") as f:  # a restart appends to its log
+            if restarts:
+                f.write(f"--- restart {restarts} of {name} ---\n".encode())
+                f.flush()
             popen = subprocess.Popen([self.python, *argv], stdout=f, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, env=self.env,
                                      start_new_session=True)  # Ctrl-C reaches us only
-        proc = self.procs[name] = Proc(name, role or name, ident, popen, log)
+        proc = self.procs[name] = Proc(name, role or name, ident, popen, log, argv=list(argv),
+                                       restarts=restarts)
         return proc
 
     def spawn_service(self, role: str, ident: int) -> Proc:
         name = f"{role}-{ident}" if role in ("vehicle-sim", "atr-sensor") else role
         argv = ["-m", "smc.cli", "service", role, "--scenario", str(self.scenario_path),
                 "--zenoh", str(self.client_config_for(name)), "--id", str(ident),
-                "--mission", self.mission]
+                "--mission", self.mission, "--state", str(self.state_dir)]
         if role == "recorder":
+            for old in records.log_segments(self.mcap):  # an earlier mission's log here
+                old.unlink()  # goes, as it always did (a restart, below, adds a segment)
             argv += ["--log", str(self.mcap)]
         return self.spawn(name, argv, role, ident)
+
+    def respawn(self, name: str) -> Proc:
+        """Start a process that has exited (killed, crashed) again, with the same role, id,
+        config and options; its log goes on in the same file."""
+        old = self.procs.get(name)
+        if old is None:
+            raise LaunchError(f"no process {name!r} in this mission to restart")
+        if old.popen.poll() is None:
+            raise LaunchError(f"{name} is still running (pid {old.popen.pid}): kill or stop "
+                              "it before restarting it")
+        return self.spawn(name, old.argv, old.role, old.ident, restarts=old.restarts + 1)
 
     def client_config_for(self, name: str) -> Path:
         """The Zenoh config a process opens its session with: in a secure mission its own
@@ -319,6 +347,33 @@ class Mission:
         proc.expected_exit = True
         proc.popen.kill()
         return self.mission_time()
+
+    def restart(self, name: str, timeout: float = READY_TIMEOUT) -> float:
+        """Respawn a process that was killed (or died): same role, id, config (in a secure
+        mission its own credentials) and state folder. It rejoins as a late joiner: asks
+        the station for the mission start, starts at once, restores its checkpoint. Waits
+        until its liveliness token is up (the router: its port); returns the mission time
+        of the respawn."""
+        old = self.launch.procs.get(name)
+        if old is None:
+            raise LaunchError(f"no process {name!r} in this mission to restart")
+        try:
+            old.popen.wait(timeout=STOP_TIMEOUT)  # reap it first
+        except subprocess.TimeoutExpired:
+            raise LaunchError(f"{name} is still running: kill it before restarting it") \
+                from None
+        token = None if old.role == "router" else self.keys.alive(old.role, old.ident)
+        if token is not None:  # the dead one's token gone first, so it is not mistaken
+            deadline = time.monotonic() + 5.0  # for the new one's (a kill: milliseconds)
+            while not self.station.missing({token}) and time.monotonic() < deadline:
+                time.sleep(0.01)
+        t = self.mission_time()
+        proc = self.launch.respawn(name)
+        if token is None:
+            wait_port(int(self.endpoint.rsplit(":", 1)[1]), proc)
+        else:
+            self.wait_alive({token}, timeout=timeout)
+        return t
 
     def start_mission(self) -> None:
         self.station.start_mission(self.launch.speed, self.launch.duration)

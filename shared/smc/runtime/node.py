@@ -4,6 +4,9 @@ Lifecycle, as Zenoh's examples: config from arguments, a session in a `with` blo
 declarations (subscribers, then the liveliness token), a wait for the launcher's go
 (MissionStart, also fetched by query for a late joiner), the event loop, an explicit close.
 SIGTERM and SIGINT stop it cleanly.
+
+A restarted process is a late joiner: it asks for the mission start, starts at once, and
+with `--state DIR` restores its checkpoint of that mission run (smc/checkpoint.py).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import threading
 import time
 
 from smc import scenario as scenarios
+from smc.checkpoint import Checkpoints
 from smc.messages import Codec, MissionStart
 from smc.mission import Mission
 from smc.runtime.bus import Keys
@@ -29,7 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh", required=True, help="Zenoh config file (JSON5)")
     p.add_argument("--id", type=int, default=0, help="vehicle id (vehicle-sim, atr-sensor)")
     p.add_argument("--mission", default="default", help="mission name: the key namespace")
-    p.add_argument("--log", help="recorder: MCAP file to write")
+    p.add_argument("--log", help="recorder: MCAP file to write (a restart adds a segment)")
+    p.add_argument("--state", help="folder for this service's checkpoints, restored when it "
+                   "is restarted during the same mission (e.g. /var/lib/smc/state)")
 
 
 def main(role: str, argv: list[str] | None = None) -> int:
@@ -84,9 +90,13 @@ def run(role: str, args) -> int:
         clock = zb.WallClock(loop)
         bus = zb.ZenohBus(session, loop)
         options = {"path": args.log} if args.log else {}
+        state = None
+        if args.state:
+            name = f"{role}-{args.id}" if role in ("vehicle-sim", "atr-sensor") else role
+            state = Checkpoints(args.state, name, role, args.mission, log=log)
         try:
             service = services[role](Context(bus, clock, keys, mission, ident=args.id,
-                                             options=options, log=log))
+                                             options=options, log=log, state=state))
         except ValueError as e:
             log.error("%s", e)
             bus.close()
@@ -98,6 +108,8 @@ def run(role: str, args) -> int:
                 return
             started.set()
             clock.start(ms.wall_start, ms.speed)
+            if state is not None:
+                state.run = ms.wall_start  # this run's checkpoints, no other's
             loop.call_at_wall(ms.wall_start, service.start)
             log.info("mission %s starts (speed x%g)", ms.mission, ms.speed)
 

@@ -2,7 +2,10 @@
 
 A service declares its subscriptions in __init__, and its timers in start(), which the
 transport calls at mission time 0 (DESIGN.md: subscribers first, then the liveliness token,
-then the go from the launcher).
+then the go from the launcher); a process (re)started after mission time 0 gets start()
+at once. A service with state worth keeping restores it in start() (`Context.restore`) and
+saves it as it goes (`Context.checkpoint`); both do nothing without a state folder
+(`smc service --state DIR`), as in the in-process simulator.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from smc.checkpoint import Checkpoints, Restored
 from smc.mission import Mission
 from smc.runtime.bus import Bus, Clock, Keys
 
@@ -26,10 +30,25 @@ class Context:
     ident: int = 0
     options: dict = field(default_factory=dict)  # service-specific (e.g. the recorder's path)
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("smc"))
+    state: Checkpoints | None = None  # this process's checkpoint file, if it has a folder
 
     def rng(self, role: str) -> np.random.Generator:
-        """A generator seeded by (mission seed, role, id): reproducible and independent."""
-        return np.random.default_rng([self.mission.seed, _role_code(role), self.ident])
+        """A generator seeded by (mission seed, role, id): reproducible and independent.
+        After a restart (a checkpoint restored) the restart count joins the seed, so the
+        new process does not replay the draws of the one before."""
+        seed = [self.mission.seed, _role_code(role), self.ident]
+        if self.state is not None and self.state.restarts:
+            seed.append(self.state.restarts)
+        return np.random.default_rng(seed)
+
+    def restore(self) -> Restored | None:
+        """This process's checkpoint of the running mission, or None: a clean start."""
+        return self.state.load() if self.state is not None else None
+
+    def checkpoint(self, data: dict) -> None:
+        """Save the service's state (atomically; a failure is logged, never raised)."""
+        if self.state is not None:
+            self.state.save(self.clock.now(), data)
 
 
 class Service:
