@@ -321,7 +321,8 @@ def test_a_restarted_sensor_looks_again(flown):
     assert len(steady) >= 0.8 * (flown.kills["fusion"] - t_back)
     assert after[0].seq > before[-1].seq  # its looks go on counting, not from 0
     seqs = [a.seq for a in flown.of(Look, vehicle=v)]
-    assert all(b > a for a, b in zip(seqs, seqs[1:], strict=False))
+    first_copies = [q for k, q in enumerate(seqs) if q not in seqs[:k]]  # looks are repeated
+    assert all(b > a for a, b in zip(first_copies, first_copies[1:], strict=False))
     assert "sensor 0: restart 1" in flown.logs[name]
 
 

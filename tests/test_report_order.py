@@ -50,3 +50,25 @@ def test_late_duplicate_and_gap():
     x, y, dt = buf.drop(1)
     assert np.allclose(dt, [0.2]) and x.tolist() == [1.0]
     assert len(buf.provisional()[2]) == 0
+
+
+def test_a_late_report_is_carried_to_now_along_the_command():
+    from smc.messages import TrajectoryCommand, VehicleState
+    from smc.prediction import predict
+
+    w, v, r = 0.3, 9.0, 30.0  # a turn of radius v / w
+    t = np.linspace(0.0, 5.0, 51)
+    th = w * t
+    cmd = TrajectoryCommand(vehicle=0, seq=1, issued=0.0, t=t.tolist(),
+                            x=(r * np.sin(th)).tolist(), y=(r * (1 - np.cos(th))).tolist(),
+                            heading=th.tolist(), speed=[v] * 51, turn_rate=[w] * 51, z=50.0)
+    st = VehicleState(vehicle=0, t=1.0, x=r * np.sin(0.3) + 0.5, y=r * (1 - np.cos(0.3)),
+                      z=50.0, heading=0.3, speed=v, turn_rate=w, mode="tracking")
+    x, y, h, s, tr = predict(st, cmd, 2.0, tolerance=10.0)  # a report 1 s old
+    true = (r * np.sin(0.6) + 0.5, r * (1 - np.cos(0.6)))
+    assert np.hypot(x - true[0], y - true[1]) < 1e-6 and abs(h - 0.6) < 1e-9
+    straight = predict(st, None, 2.0, tolerance=10.0)
+    assert np.hypot(straight[0] - true[0], straight[1] - true[1]) > 1.0
+    off = VehicleState(vehicle=0, t=1.0, x=100.0, y=100.0, z=50.0, heading=0.0, speed=v,
+                       turn_rate=0.0, mode="tracking")  # not flying the command
+    assert predict(off, cmd, 2.0, tolerance=10.0)[:2] == (100.0 + v, 100.0)

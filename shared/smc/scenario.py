@@ -240,8 +240,13 @@ class SensorSpec(_Spec):
     # The camera's true footprint as a fraction of `radius`, unknown to fusion and the
     # planners, which assume `radius` (evaluation: terrain and sensor uncertainty).
     actual_radius_fraction: float = 1.0
+    # Each look goes out again with the next `repeats` looks (fusion keeps one copy): a
+    # lost message loses a look only if every copy is lost (0.3^3 = 2.7 % at 30 % loss).
+    repeats: int = 2
 
     def __post_init__(self) -> None:
+        if not 0 <= self.repeats <= 10:
+            raise ValueError(f"repeats: expected 0..10, got {self.repeats}")
         if not 0 < self.actual_radius_fraction <= 10:
             raise ValueError("actual_radius_fraction: expected a positive fraction, got "
                              f"{self.actual_radius_fraction}")

@@ -2,9 +2,10 @@
 
     subscribes  smc/<m>/sim/vehicle/<id>/truth   TruePose (where the camera really is)
     publishes   smc/<m>/sensor/<id>/look         Look: footprint (circle of radius R) and its
-                                                 detections, also when there are none
+                                                 detections, also when there are none;
+                                                 each again with the next `repeats` looks
     parameters  [sensor] radius, look_rate, p_detect (and zones), position_noise,
-                p_class_correct, false_alarm_rate; [targets] the ground truth
+                p_class_correct, false_alarm_rate, repeats; [targets] the ground truth
 
 The ground truth lives only here (and in the scenario): a target in the footprint is
 detected with p_d of its terrain, measured with noise Q_s, classified right with
@@ -16,6 +17,8 @@ restart count, so it does not repeat the looks it already made.
 """
 
 from __future__ import annotations
+
+from collections import deque
 
 from smc.messages import Detection, Look, TruePose
 from smc.runtime.service import Context, Service
@@ -36,6 +39,7 @@ class AtrSensor(Service):
         self.pose: TruePose | None = None
         self.stale = max(0.5, 3.0 / m.scenario.vehicle_sim.state_rate)  # s without a pose
         self.seq = 0
+        self.recent: deque[Look] = deque(maxlen=self.spec.repeats)  # sent again next look
         ctx.bus.subscribe(ctx.keys.truth(ctx.ident), TruePose, self.on_pose)
 
     def start(self) -> None:
@@ -59,9 +63,15 @@ class AtrSensor(Service):
             return
         found = look_detections(self.rng, p.x, p.y, self.radius * self.spec.actual_radius_fraction,
                                 self.targets, self.p_d, self.spec)
-        self.ctx.bus.publish(self.ctx.keys.look(self.ctx.ident), Look(
+        look = Look(
             vehicle=self.ctx.ident, seq=self.seq, t=self.ctx.clock.now(), x=p.x, y=p.y,
             radius=self.radius,  # what the system believes; the truth may be smaller
-            detections=[Detection(x=x, y=y, adversarial=a) for x, y, a in found]))
+            detections=[Detection(x=x, y=y, adversarial=a) for x, y, a in found])
+        key = self.ctx.keys.look(self.ctx.ident)
+        for old in self.recent:  # the last looks again, oldest first, then the new one
+            self.ctx.bus.publish(key, old)
+        self.ctx.bus.publish(key, look)
+        if self.recent.maxlen:
+            self.recent.append(look)
         self.seq += 1
         self.ctx.checkpoint({"seq": self.seq})

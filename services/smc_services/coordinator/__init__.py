@@ -40,6 +40,7 @@ from smc.adapted_prior import adapted, gaussian_coefficients
 from smc.coverage import CoverageState
 from smc.messages import MissionStatus, TargetBeliefs, TrajectoryCommand, VehicleState
 from smc.mission import make_planner
+from smc.prediction import predict
 from smc.report_order import ReportOrder
 from smc.runtime.bus import key_id
 from smc.runtime.service import Context, Service
@@ -63,6 +64,7 @@ class Coordinator(Service):
         self.stale = m.scenario.coordinator.stale_timeout
         self.live: set[int] = set()
         self.latest: dict[int, VehicleState] = {}
+        self.sent: dict[int, TrajectoryCommand] = {}  # the last command of each vehicle
         self.beliefs: TargetBeliefs | None = None
         self._beliefs_dirty = False
         self._bad_beliefs = 0
@@ -126,6 +128,7 @@ class Coordinator(Service):
         elif not alive and i in self.live:
             self.live.discard(i)
             self.latest.pop(i, None)
+            self.sent.pop(i, None)
             x, y, dt = self.reports.drop(i)  # what it flew until it left is coverage
             if len(dt):
                 self.coverage.add_samples(x, y, dt)
@@ -191,13 +194,12 @@ class Coordinator(Service):
 
     def _plan_and_command(self, ids: list[int], now: float) -> None:
         sts = [self.latest[i] for i in ids]
-        lag = np.array([now - s.t for s in sts])
-        heading = np.array([s.heading for s in sts])
-        speed = np.array([s.speed for s in sts])
-        # dead-reckon each report to now: the plan starts from where the vehicles are
-        x = np.array([s.x for s in sts]) + speed * np.cos(heading) * lag
-        y = np.array([s.y for s in sts]) + speed * np.sin(heading) * lag
-        state = PlanState(x, y, heading, speed, np.array([s.turn_rate for s in sts]))
+        # each report carried to now, along the vehicle's command: the plan starts from
+        # where the vehicles are, however late their reports came
+        tol = self.ctx.mission.limits.v_max  # one second of flight off its command at most
+        now_states = [predict(s, self.sent.get(i), now, tol) for i, s in zip(ids, sts,
+                                                                             strict=True)]
+        state = PlanState(*(np.array(c) for c in zip(*now_states, strict=True)))
         z = [self._layer(i) for i in ids]
         z_now = np.array([s.z for s in sts])
         plan = self.planner.plan(state, self._coverage_now(), z, t0=now, ids=ids, z0=z_now)
@@ -207,11 +209,12 @@ class Coordinator(Service):
         if keep[-1] != n - 1:
             keep.append(n - 1)
         for j, i in enumerate(ids):
-            self.ctx.bus.publish(self.ctx.keys.command(i), TrajectoryCommand(
+            cmd = self.sent[i] = TrajectoryCommand(
                 vehicle=i, seq=self.seq, issued=now, t=plan.t[keep].tolist(),
                 x=plan.x[keep, j].tolist(), y=plan.y[keep, j].tolist(),
                 heading=plan.heading[keep, j].tolist(), speed=plan.speed[keep, j].tolist(),
-                turn_rate=plan.turn_rate[keep, j].tolist(), z=z[j]))
+                turn_rate=plan.turn_rate[keep, j].tolist(), z=z[j])
+            self.ctx.bus.publish(self.ctx.keys.command(i), cmd)
         self.seq += 1
         self.replans += 1
 

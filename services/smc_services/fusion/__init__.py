@@ -18,6 +18,8 @@ that arrive while it is down are lost (their evidence is missing from the SPRT).
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 
 from smc import sprt
@@ -52,6 +54,10 @@ class Fusion(Service):
         self.seq = 0
         self._started = False
         self._last: TargetBeliefs | None = None
+        # the seqs of each sensor's latest looks: a look comes more than once (repeats)
+        self.seen: dict[int, deque[int]] = {}
+        self._keep = 4 * (ctx.mission.scenario.sensor.repeats + 1) + 8
+        self.duplicates = 0
         ctx.bus.subscribe(ctx.keys.look(), Look, self.on_look)
 
     def start(self) -> None:
@@ -73,10 +79,13 @@ class Fusion(Service):
         try:
             self.tracker.load_state_dict(r.data["tracker"])
             seq, looks = int(r.data["seq"]), int(r.data["looks"])
+            seen = {int(i): deque((int(q) for q in qs), maxlen=self._keep)
+                    for i, qs in r.data.get("seen", {}).items()}
         except (KeyError, TypeError, ValueError) as e:
             self.ctx.log.warning("checkpoint unusable (%s): clean start", e)
             return
         self.seq, self.looks = seq + 1, looks  # above whatever the dead one published
+        self.seen = seen  # the looks it had fused are not fused again
         self.ctx.log.info("restored %d track(s) from the checkpoint of t=%.3f (restart %d); "
                           "beliefs go on from seq %d", len(self.tracker.tracks), r.t,
                           r.restarts + 1, self.seq)
@@ -84,6 +93,11 @@ class Fusion(Service):
     def on_look(self, key: str, look: Look) -> None:
         if not self._started:  # a restarted fusion hears looks before its clock runs
             return
+        seen = self.seen.setdefault(look.vehicle, deque(maxlen=self._keep))
+        if look.seq in seen or (len(seen) == seen.maxlen and look.seq < min(seen)):
+            self.duplicates += 1  # a copy of a look already fused (or one too old to tell)
+            return
+        seen.append(look.seq)
         self.looks += 1
         dets = [(d.x, d.y, d.adversarial) for d in look.detections]
         if self.tracker.process_look(look.x, look.y, look.radius, dets):
@@ -97,7 +111,8 @@ class Fusion(Service):
             status=t.status, weight=float(t.weight)) for t in self.tracker.tracks]
         if self.ctx.state is not None:
             self.ctx.checkpoint({"seq": self.seq, "looks": self.looks,
-                                 "tracker": self.tracker.state_dict()})
+                                 "tracker": self.tracker.state_dict(),
+                                 "seen": {i: list(q) for i, q in self.seen.items()}})
         self._last = TargetBeliefs(seq=self.seq, t=self.ctx.clock.now(), tracks=tracks)
         self.ctx.bus.publish(self.ctx.keys.targets(), self._last)
         self.seq += 1
