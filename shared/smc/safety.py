@@ -89,9 +89,12 @@ class SafetyFilter:
         self.turn_radius = 0.0 if self.model == Model.POINT else limits.v_max / max(
             abs(limits.w_min), abs(limits.w_max))
         self.keep_out_radius = KEEP_OUT_TURN_FACTOR * self.turn_radius
-        # corners rounded wider than the turn-back circle and the margin, so that near a
-        # corner's centre (far from the fence) the barrier is not negative
-        self.fence_rho = self.keep_out_radius + spec.margin
+        # corners rounded to rho = R + margin + s0: the level lines of the distance to the
+        # fence are circles of radius sd round the inner corner, and their curvature 1 / sd
+        # is capped at 1 / s0 only where sd < s0, i.e. further than R + margin from the
+        # fence, where h > 0 whatever the heading
+        self.fence_s0 = 0.5 * self.keep_out_radius
+        self.fence_rho = self.keep_out_radius + spec.margin + self.fence_s0
         self.fence = _fence(spec, region, self.fence_rho)  # (inner polygon, its path) or None
         self.no_fly = [np.asarray(z.polygon, dtype=float) for z in spec.no_fly]
         self._no_fly_paths = [MplPath(p) for p in self.no_fly]
@@ -157,8 +160,7 @@ class SafetyFilter:
             inner, path = self.fence
             sd, nrm, corner = _outside_distance(p, inner, path)
             # round a corner the level lines of d curve toward the vehicle: curvature 1 / sd
-            # (capped far inside, where the fence is more than rho / 2 away anyway)
-            kappa = np.where(corner & (sd > 0), 1.0 / np.maximum(sd, 0.5 * self.fence_rho), 0.0)
+            kappa = np.where(corner & (sd > 0), 1.0 / np.maximum(sd, self.fence_s0), 0.0)
             A_f, b_f = self._keep_out(self.fence_rho - sd, nrm, c, s,
                                       self.keep_out_radius, kappa)
             A = np.zeros((T, N, N, 2))
