@@ -97,12 +97,11 @@ def final_phi(messages, m) -> float:
     coverage actually achieved, comparable across settings (the coordinator's own phi is
     of what it heard, against a prior adapted to its beliefs)."""
     from smc.coverage import CoverageState
-    from smc.export import MAX_SAMPLE_GAP, collect
+    from smc.export import collect, coverage_samples
 
     cov = CoverageState(m.basis, m.region, m.mu)
-    for a in collect(messages)[0].by_vehicle.values():
-        dt = np.minimum(np.diff(a[:, 0], append=a[-1, 0]), MAX_SAMPLE_GAP)
-        cov.add_samples(a[:, 1], a[:, 2], dt)
+    s = coverage_samples(collect(messages)[0])
+    cov.add_samples(s[:, 1], s[:, 2], s[:, 3])
     return cov.phi
 
 

@@ -138,18 +138,24 @@ def commanded(tracks: Tracks, commands: dict[int, list[TrajectoryCommand]],
     return Tracks(out)
 
 
+def coverage_samples(tracks: Tracks) -> np.ndarray:
+    """Rows (t, x, y, dt) of every vehicle's actual samples, vehicle after vehicle: each
+    stands for the time to the vehicle's next one (at most MAX_SAMPLE_GAP), the last for
+    none."""
+    rows = [np.column_stack([a[:, 0], a[:, 1], a[:, 2],
+                             np.minimum(np.diff(a[:, 0], append=a[-1, 0]), MAX_SAMPLE_GAP)])
+            for a in tracks.by_vehicle.values()]
+    return np.concatenate(rows) if rows else np.empty((0, 4))
+
+
 def metric(tracks: Tracks, mission: Mission) -> tuple[np.ndarray, np.ndarray]:
     """phi(t) (eq. 2) of all vehicles together, from their actual samples: each sample
     stands for the time to the vehicle's next one (at most MAX_SAMPLE_GAP), the last for
     none."""
     cov = CoverageState(mission.basis, mission.region, mission.mu)
-    samples = []
-    for a in tracks.by_vehicle.values():
-        dt = np.diff(a[:, 0], append=a[-1, 0])  # the last sample ends the record
-        samples.append(np.column_stack([a[:, 0], a[:, 1], a[:, 2], np.minimum(dt, MAX_SAMPLE_GAP)]))
-    if not samples:
+    s = coverage_samples(tracks)
+    if not len(s):
         return np.array([]), np.array([])
-    s = np.concatenate(samples)
     s = s[np.argsort(s[:, 0], kind="stable")]
     ts, starts = np.unique(s[:, 0], return_index=True)
     ends = np.append(starts[1:], len(s))

@@ -4,7 +4,6 @@ each vehicle's time-parameterised trajectory command (eq. 33) at its altitude Z_
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,10 +77,8 @@ class Planner:
             z_target = np.asarray(altitudes, dtype=float)
             z, zdot = self.safety.altitudes(z_target if z0 is None else z0, z_target,
                                             self.dt * np.arange(n + 1))
-            t_start = time.perf_counter()
             inside = safe_rollout.filtered(self.safety, self.model, self.limits, self.region,
                                            self.dt, n, S0, args, ks0, record, z, zdot, inside)
-            self.safety.stats.plan_time += time.perf_counter() - t_start
         x, y = self.region.from_scaled(record[:, :, PX], record[:, :, PY])
         L = self.region.scale
         return Plan(

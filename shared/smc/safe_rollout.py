@@ -111,7 +111,7 @@ def filtered(safety: SafetyFilter, model: Model, limits: Limits, region: Region,
     st.steps += n
     L = region.scale
     mu, Lambda, ih, ax, ay, lim = kernel_args
-    k0 = _first_unsafe(safety, model, region, record, z, zdot, 0)
+    k0 = _first_unsafe(safety, model, region, record, z, zdot)
     if k0 is None:
         return inside
     st.filtered_plans += 1
@@ -138,7 +138,7 @@ def filtered(safety: SafetyFilter, model: Model, limits: Limits, region: Region,
         S_try, ks_try, rest = S.copy(), ks.copy(), np.empty((n - k + 1,) + record.shape[1:])
         inside_rest = rollout(int(model), n - k, dt, S_try, mu, Lambda, ih, ax, ay, lim,
                               ks_try, rest)
-        k1 = _first_unsafe(safety, model, region, rest, z[k:], zdot[k:], 0)
+        k1 = _first_unsafe(safety, model, region, rest, z[k:], zdot[k:])
         if k1 is None:
             S[:], ks[:], record[k:] = S_try, ks_try, rest
             return inside + inside_rest
@@ -149,13 +149,13 @@ def filtered(safety: SafetyFilter, model: Model, limits: Limits, region: Region,
     return inside
 
 
-def _first_unsafe(safety, model, region, rec, z, zdot, offset) -> int | None:
+def _first_unsafe(safety, model, region, rec, z, zdot) -> int | None:
     """The first step of a record whose SMC input breaks a barrier row, or None."""
     p, th, u = controls(model, rec, region)
     T = p.shape[0]
     A, b = safety.rows(p, th, z[:T], zdot[:T])
     broken = safety.broken(A, b, u)
-    return int(np.argmax(broken)) + offset if broken.any() else None
+    return int(np.argmax(broken)) if broken.any() else None
 
 
 def _fused(model, n_steps, dt, S, kernel_args, ks, record, k) -> float:

@@ -28,6 +28,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -63,11 +64,9 @@ class FilterStats:
     slack_steps: int = 0
     max_slack: float = 0.0
     failures: int = 0
-    solve_time: float = 0.0
     plans: int = 0
     filtered_plans: int = 0
-    plan_time: float = 0.0
-    solve_times: list[float] = field(default_factory=list)
+    solve_times: deque = field(default_factory=lambda: deque(maxlen=10000))  # latest, in s
 
 
 class SafetyFilter:
@@ -239,7 +238,6 @@ class SafetyFilter:
         dt = time.perf_counter() - t0
         st = self.stats
         st.solves += 1
-        st.solve_time += dt
         st.solve_times.append(dt)
         if not ok:
             st.failures += 1
@@ -317,7 +315,7 @@ class SafetyFilter:
 def _fence(spec: SafetySpec, region: Region, rho: float):
     """The convex geofence shrunk by rho (the rounded fence is it grown by a disc of rho),
     counter-clockwise, and its matplotlib Path; None without a fence."""
-    poly = fence_polygon(spec, region)
+    poly = _fence_polygon(spec, region)
     if poly is None:
         return None
     area2 = np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1])
@@ -335,7 +333,7 @@ def _fence(spec: SafetySpec, region: Region, rho: float):
     return inner, MplPath(inner)
 
 
-def fence_polygon(spec: SafetySpec, region: Region) -> np.ndarray | None:
+def _fence_polygon(spec: SafetySpec, region: Region) -> np.ndarray | None:
     """The geofence's vertices (for plots and checks), or None."""
     if spec.geofence:
         return np.asarray(spec.geofence, dtype=float)

@@ -27,6 +27,7 @@ from smc import scenario as scenarios
 from smc.messages import Codec, MissionStart, MissionStatus
 from smc.runtime import zenoh_bus as zb
 from smc.runtime.bus import Keys
+from smc.runtime.security import user_of as process_name
 
 STOP_TIMEOUT = 10.0  # s for a service to exit after SIGTERM before SIGKILL
 READY_TIMEOUT = 90.0  # s for every service to come alive
@@ -99,7 +100,7 @@ class Launch:
         return proc
 
     def spawn_service(self, role: str, ident: int) -> Proc:
-        name = f"{role}-{ident}" if role in ("vehicle-sim", "atr-sensor") else role
+        name = process_name(role, ident)
         argv = ["-m", "smc.cli", "service", role, "--scenario", str(self.scenario_path),
                 "--zenoh", str(self.client_config_for(name)), "--id", str(ident),
                 "--mission", self.mission, "--state", str(self.state_dir)]

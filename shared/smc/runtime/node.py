@@ -25,6 +25,7 @@ from smc.checkpoint import Checkpoints
 from smc.messages import Codec, MissionStart
 from smc.mission import Mission
 from smc.runtime.bus import Keys
+from smc.runtime.security import user_of as process_name
 from smc.runtime.service import Context
 
 
@@ -92,8 +93,8 @@ def run(role: str, args) -> int:
         options = {"path": args.log} if args.log else {}
         state = None
         if args.state:
-            name = f"{role}-{args.id}" if role in ("vehicle-sim", "atr-sensor") else role
-            state = Checkpoints(args.state, name, role, args.mission, log=log)
+            state = Checkpoints(args.state, process_name(role, args.id), role, args.mission,
+                                log=log)
         try:
             service = services[role](Context(bus, clock, keys, mission, ident=args.id,
                                              options=options, log=log, state=state))
