@@ -9,6 +9,7 @@ from smc import scenario
 from smc.ideal import simulate
 from smc.messages import TruePose
 from smc.mission import Mission, make_planner
+from smc.safe_rollout import step_with
 from smc.runtime.simulated import build
 from smc.safety import min_distance_to_polygon, min_pair_distance
 from smc.scenario import SafetySpec, ScenarioError
@@ -33,72 +34,149 @@ def head_on(safety: bool, duration=60.0, model="dubins2"):
     return Mission.from_scenario(sc, duration=duration)
 
 
-def test_pair_barrier_nonnegative_means_min_distance_in_3d():
-    m = head_on(True)
-    f = make_planner(m).safety
-    rng = np.random.default_rng(1)
-    T, N = 4000, 2
-    p = rng.uniform(0, 80, (T, N, 2))
+def _crowded(model="dubins2", duration=60.0):
+    return Mission.from_scenario(scenario.load("crowded"), model=model, duration=duration)
+
+
+def _random_states(f, rng, T, N, z=(100.0, 175.0)):
+    """T random configurations of N vehicles over the crowded fence: p (T, N, 2),
+    theta, v0, z (T, N)."""
+    p = rng.uniform(-60.0, 360.0, (T, N, 2))
     th = rng.uniform(-np.pi, np.pi, (T, N))
-    z = rng.uniform(0, 30, (T, N))
-    A, b = f.rows(p, th, z, np.zeros((T, N)))
-    # b = -gamma h / (2 gap) (no climb): a row with b <= 0 has h >= 0
-    safe = b[:, 0] <= 0
-    d = min_pair_distance(p[..., 0], p[..., 1], z)
-    assert safe.sum() > 500 and (~safe).sum() > 500
-    assert (d[safe] >= 20.0 - 1e-9).all()
+    v0 = rng.uniform(f.limits.v_min, f.limits.v_max, (T, N))
+    return p, th, v0, rng.uniform(*z, (T, N))
 
 
-def test_barrier_rows_are_the_time_derivative_of_h():
-    """A u of a pair row equals dh/dt / (2 gap) along the unicycle motion (finite
-    differences), so the QP constrains what it claims to."""
-    m = head_on(True)
+def _fly_backup(f, m, p, th, v0, seconds):
+    """Fly the backup manoeuvre with the planner's own step from one configuration
+    (N, ...); returns the positions (steps, N, 2)."""
+    L = m.region.scale
+    ks = np.zeros((len(th), 7))
+    ks[:, 0], ks[:, 1] = m.region.to_scaled(p[:, 0], p[:, 1])
+    ks[:, 2], ks[:, 3] = th, v0 / L
+    ks[:, 4] = f.backup(v0)[:, 1]
+    out = []
+    for _ in range(int(seconds / m.dt)):
+        ks, _ = step_with(m.model, m.limits, ks, f.backup(ks[:, 3] * L), L, m.dt)
+        out.append(np.stack(m.region.from_scaled(ks[:, 0], ks[:, 1]), -1))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("model", ["dubins2", "dubins1", "point"])
+def test_barriers_nonnegative_mean_the_backup_flies_safe(model):
+    """Where a barrier is >= 0 the backup manoeuvre (clockwise at full rate, smc.safety)
+    flown from there for a whole circle keeps that pair 20 ft apart in 3D, that vehicle
+    inside the geofence and out of the tower: h >= 0 means what it claims."""
+    m = _crowded(model)
+    f = make_planner(m).safety
+    fence = np.array([[-50.0, -50.0], [350.0, -50.0], [350.0, 350.0], [-50.0, 350.0]])
+    rng = np.random.default_rng(1)
+    p, th, v0, z = _random_states(f, rng, 300, 2, z=(100.0, 125.0))
+    h = f.values(p, th, v0, z)
+    P = 1  # rows: the pair, 4 fence edges x 2 vehicles, the tower x 2 vehicles
+    fence_ok = (h[:, P:P + 8].reshape(-1, 4, 2) >= 0).all(axis=1)  # (T, 2)
+    tower_ok = h[:, P + 8:] >= 0
+    assert h[:, 0].min() < 0 < h[:, 0].max() and fence_ok.any() and (~fence_ok).any()
+    seconds = 2 * np.pi / f.omega_b if model != "point" else 1.0
+    for t in range(len(th)):
+        path = _fly_backup(f, m, p[t], th[t], v0[t], seconds)  # (S, 2, 2)
+        if h[t, 0] >= 0:
+            d = np.sqrt(((path[:, 0] - path[:, 1]) ** 2).sum(-1) + (z[t, 0] - z[t, 1]) ** 2)
+            assert d.min() >= 20.0 - 0.5, (t, d.min())
+        for i in range(2):
+            if fence_ok[t, i]:
+                assert min_distance_to_polygon(path[:, i, 0], path[:, i, 1], fence).max() < 0
+            if tower_ok[t, i]:
+                assert min_distance_to_polygon(path[:, i, 0], path[:, i, 1], TOWER).min() > 0
+
+
+@pytest.mark.parametrize("model", ["dubins2", "dubins1", "point"])
+def test_barrier_rows_are_the_time_derivative_of_h(model):
+    """Each row is h' >= -gamma h: A u - b = (h' + gamma h) / k along the model's motion
+    (finite differences; k = 2 max(|g|, 1) for a pair, 1 otherwise), so the QP
+    constrains what it claims to."""
+    m = _crowded(model)
     f = make_planner(m).safety
     rng = np.random.default_rng(2)
-    for _ in range(20):
-        p = rng.uniform(0, 100, (1, 2, 2))
-        th = rng.uniform(-np.pi, np.pi, (1, 2))
-        u = np.column_stack([rng.uniform(5, 10, 2), rng.uniform(-0.3, 0.3, 2)])[None]
-        z = np.zeros((1, 2))
-
-        def h(p, th):
-            q = p + f.ell * np.stack([np.cos(th), np.sin(th)], -1)
-            gap = max(np.linalg.norm(q[0, 0] - q[0, 1]) - 2 * f.ell - f.spec.margin, 0)
-            return gap ** 2 - f.D ** 2, gap
-
+    p, th, v0, z = _random_states(f, rng, 200, 2, z=(100.0, 110.0))
+    for t in range(len(th)):
+        args = p[t:t + 1], th[t:t + 1], v0[t:t + 1]
+        if model == "point":
+            u = rng.uniform(-7.0, 7.0, (1, 2, 2))
+            dp, dth, dv = u, np.zeros((1, 2)), np.zeros((1, 2))
+        else:
+            u = np.stack([rng.uniform(5, 10, 2), rng.uniform(-0.3, 0.3, 2)], -1)[None]
+            e = np.stack([np.cos(th[t]), np.sin(th[t])], -1)[None]
+            speed = u[..., 0] if model == "dubins1" else v0[t:t + 1]
+            dp, dth = speed[..., None] * e, u[..., 1]
+            dv = (u[..., 0] - v0[t:t + 1]) / m.dt if model == "dubins2" else np.zeros((1, 2))
         eps = 1e-6
-        p2 = p + eps * u[..., :1] * np.stack([np.cos(th), np.sin(th)], -1)
-        th2 = th + eps * u[..., 1]
-        (h0, gap), (h1, _) = h(p, th), h(p2, th2)
-        if gap < 1.0:
+        h0 = f.values(*args, z[t:t + 1])[0]
+        h1 = f.values(args[0] + eps * dp, args[1] + eps * dth, args[2] + eps * dv,
+                      z[t:t + 1])[0]
+        A, b = f.rows(*args, z[t:t + 1], np.zeros((1, 2)))
+        c, r = f.circles(*args)[:2]
+        g = np.linalg.norm(c[0, 0] - c[0, 1]) - r[0, 0] - r[0, 1] - f.spec.margin
+        k = np.ones(len(b[0]))
+        k[0] = 2 * max(abs(g), 1.0)
+        if model == "dubins2":  # r = v0 / omega_b is clipped into the speed limits
+            assert ((v0[t] > f.limits.v_min) & (v0[t] < f.limits.v_max)).all()
+        if abs(abs(g) - 1.0) < 1e-3 or not np.isfinite(h0[0]):
             continue
-        A, _ = f.rows(p, th, z, z)
-        lhs = np.einsum("nb,nb->", A[0, 0], u[0])
-        assert lhs == pytest.approx((h1 - h0) / eps / (2 * gap), rel=1e-4, abs=1e-6)
+        lhs = np.einsum("rnb,nb->r", A[0], u[0]) - b[0]
+        dh = (h1 - h0) / eps
+        ok = np.isfinite(h0)
+        assert lhs[ok] == pytest.approx(((dh + f.gamma * h0) / k)[ok], rel=1e-4, abs=1e-4)
+
+
+def test_the_qp_always_has_an_exact_answer_inside_the_safe_set():
+    """The barriers are compatible: from any state where all hold (8 vehicles, crowded's
+    fence and tower, shared altitudes), whatever SMC asks, the QP meets every row without
+    slack; the backup alone meets them too. (The heading-based barriers this replaced
+    did not: a crowd at the fence had to choose between a pair and the fence.)"""
+    m = _crowded()
+    f = make_planner(m).safety
+    f.warm_up(8)
+    rng = np.random.default_rng(3)
+    found = 0
+    while found < 150:
+        p, th, v0, z = _random_states(f, rng, 2000, 8, z=(100.0, 130.0))
+        safe = (f.values(p, th, v0, z) >= 0).all(axis=1)
+        for t in np.where(safe)[0][:150 - found]:
+            found += 1
+            A, b = f.rows(p[t:t + 1], th[t:t + 1], v0[t:t + 1], z[t:t + 1],
+                          np.zeros((1, 8)))
+            lo = np.column_stack([np.maximum(5.0, v0[t] - 0.35), np.full(8, -0.3)])
+            hi = np.column_stack([np.minimum(10.0, v0[t] + 0.35), np.full(8, 0.3)])
+            ub = f.backup(v0[t])
+            assert not f.broken(A, b, ub[None])[0]
+            u_nom = rng.uniform(lo, hi)
+            u = f.solve(A[0], b[0], u_nom, lo, hi, ub)
+            assert not f.broken(A, b, u[None])[0]
+    assert f.stats.solves > 100  # most random commands break some row
+    assert f.stats.slack_steps == 0 and f.stats.failures == 0
 
 
 def test_a_safe_command_is_left_alone_and_an_unsafe_one_fixed():
     m = head_on(True)
     f = make_planner(m).safety
-    p = np.array([[[40.0, 100.0], [160.0, 130.0]]])  # (exactly head-on, omega has no
-    th = np.array([[0.0, np.pi]])                   # first-order effect on the barrier)
+    p = np.array([[[40.0, 100.0], [120.0, 130.0]]])  # nearly head-on, 85 ft apart
+    th = np.array([[0.0, np.pi]])
+    v0 = np.array([[7.0, 7.0]])
     z = np.zeros((1, 2))
-    A, b = f.rows(p, th, z, z)
-    away = np.array([[[7.0, 0.0], [7.0, 0.0]]])
-    toward = away.copy()
-    lo, hi = np.array([[5.0, -0.3]] * 2), np.array([[10.0, 0.3]] * 2)
-    # 120 ft apart nearly head-on at 10 ft/s: too fast for the barrier
-    toward[..., 0] = 10.0
-    assert f.broken(A, b, toward)[0]
-    u = f.solve(A[0], b[0], toward[0], lo, hi)
+    A, b = f.rows(p, th, v0, z, z)
+    lo, hi = np.array([[6.65, -0.3]] * 2), np.array([[7.35, 0.3]] * 2)
+    straight = np.array([[[7.0, 0.0], [7.0, 0.0]]])
+    assert f.broken(A, b, straight)[0]  # too close to fly straight at each other
+    u = f.solve(A[0], b[0], straight[0], lo, hi, f.backup(v0[0]))
     assert not f.broken(A, b, u[None])[0]
     assert f.stats.slack_steps == 0
     assert (u >= lo - 1e-9).all() and (u <= hi + 1e-9).all()
-    assert np.abs(u - toward[0]).sum() > 0.5  # it changed the command
+    assert np.abs(u - straight[0]).sum() > 0.05  # it changed the command
     # far apart and parallel: nothing to do
     p_far = np.array([[[20.0, 20.0], [180.0, 180.0]]])
-    A2, b2 = f.rows(p_far, np.zeros((1, 2)), z, z)
-    assert not f.broken(A2, b2, away)[0]
+    A2, b2 = f.rows(p_far, np.zeros((1, 2)), v0, z, z)
+    assert not f.broken(A2, b2, straight)[0]
 
 
 def test_head_on_pair_keeps_its_distance_and_without_the_filter_does_not():
@@ -108,7 +186,7 @@ def test_head_on_pair_keeps_its_distance_and_without_the_filter_does_not():
         assert d.min() >= 20.0, (model, d.min())
     # the control: the crowded team without the filter comes closer than 20 ft
     sc = msgspec.structs.replace(scenario.load("crowded"), safety=SafetySpec())
-    res = simulate(Mission.from_scenario(sc, duration=120.0))
+    res = simulate(Mission.from_scenario(sc, duration=300.0))
     assert min_pair_distance(res.x, res.y, res.z).min() < 20.0
 
 
@@ -160,9 +238,8 @@ def test_scenario_checks_safety_fields():
 def test_crowded_600_s_never_brings_a_pair_closer_than_the_minimum():
     """Eight vehicles on four layers, launched together at one altitude, flown for 600 s
     by the services with the vehicle simulator (wind, lag, tracking error): the true 3D
-    distance of every pair stays above min_separation and every vehicle out of the no-fly
-    tower. (The geofence yields to them when not all can be met: not asserted here, see
-    docs/results.md.)"""
+    distance of every pair stays above min_separation, every vehicle inside the geofence
+    and out of the no-fly tower."""
     sc = scenario.load("crowded")
     m = Mission.from_scenario(sc)
     assert m.shared_layers
@@ -186,3 +263,5 @@ def test_crowded_600_s_never_brings_a_pair_closer_than_the_minimum():
     d = min_pair_distance(X[full], Y[full], Z[full])
     assert d.min() >= sc.safety.min_separation, (d.min(), ts[full][d.argmin()])
     assert min_distance_to_polygon(X[full], Y[full], TOWER).min() > 0.0
+    fence = [[-50.0, -50.0], [350.0, -50.0], [350.0, 350.0], [-50.0, 350.0]]
+    assert min_distance_to_polygon(X[full], Y[full], fence).max() < 0.0

@@ -19,14 +19,15 @@ from smc.vehicles import Limits, Model
 
 
 def controls(model: Model, rec: np.ndarray, region: Region):
-    """Positions, headings and inputs of each step of a kernel record (T + 1, N, 5), in
-    the mission frame: p (T, N, 2), theta (T, N), u (T, N, 2) with u = (v, omega) for the
-    Dubins models (for DUBINS2 the speed and yaw rate the step ends with) and the velocity
-    for the point mass."""
+    """Positions, headings, speeds and inputs of each step of a kernel record (T + 1, N, 5),
+    in the mission frame: p (T, N, 2), theta, v0 (T, N) as the step starts, u (T, N, 2)
+    with u = (v, omega) for the Dubins models (for DUBINS2 the speed and yaw rate the step
+    ends with) and the velocity for the point mass."""
     L = region.scale
     x, y = region.from_scaled(rec[:-1, :, PX], rec[:-1, :, PY])
     p = np.stack([x, y], axis=-1)
     th = rec[:-1, :, THETA]
+    v0 = rec[:-1, :, SPEED] * L
     if model == Model.POINT:
         v = rec[:-1, :, SPEED] * L
         u = np.stack([v * np.cos(th), v * np.sin(th)], axis=-1)
@@ -34,7 +35,7 @@ def controls(model: Model, rec: np.ndarray, region: Region):
         u = np.stack([rec[:-1, :, SPEED] * L, rec[:-1, :, TURN]], axis=-1)
     else:
         u = np.stack([rec[1:, :, SPEED] * L, rec[1:, :, TURN]], axis=-1)
-    return p, th, u
+    return p, th, v0, u
 
 
 def bounds(model: Model, limits: Limits, ks: np.ndarray, L: float, dt: float):
@@ -125,11 +126,11 @@ def filtered(safety: SafetyFilter, model: Model, limits: Limits, region: Region,
                 break
             ks0 = ks.copy()
             inside += rollout(int(model), 1, dt, S, mu, Lambda, ih, ax, ay, lim, ks, rec1)
-            p, th, u = controls(model, rec1, region)
-            A, b = safety.rows(p, th, z[k:k + 1], zdot[k:k + 1])
+            p, th, v0, u = controls(model, rec1, region)
+            A, b = safety.rows(p, th, v0, z[k:k + 1], zdot[k:k + 1])
             lo, hi = bounds(model, limits, ks0, L, dt)
             if u_safe is None or safety.broken(A, b, np.clip(u_safe, lo, hi)[None])[0]:
-                u_safe = safety.solve(A[0], b[0], u[0], lo, hi)
+                u_safe = safety.solve(A[0], b[0], u[0], lo, hi, safety.backup(v0[0]))
             ks[:], record[k] = step_with(model, limits, ks0, np.clip(u_safe, lo, hi), L, dt)
             k += 1
         if k >= n:
@@ -151,9 +152,9 @@ def filtered(safety: SafetyFilter, model: Model, limits: Limits, region: Region,
 
 def _first_unsafe(safety, model, region, rec, z, zdot) -> int | None:
     """The first step of a record whose SMC input breaks a barrier row, or None."""
-    p, th, u = controls(model, rec, region)
+    p, th, v0, u = controls(model, rec, region)
     T = p.shape[0]
-    A, b = safety.rows(p, th, z[:T], zdot[:T])
+    A, b = safety.rows(p, th, v0, z[:T], zdot[:T])
     broken = safety.broken(A, b, u)
     return int(np.argmax(broken)) if broken.any() else None
 

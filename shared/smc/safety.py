@@ -5,17 +5,28 @@ a layer, or climb through each other's, this filter changes each step's command 
 as possible so that every pair stays `min_separation` apart in 3D, every vehicle inside the
 geofence and out of the no-fly polygons.
 
-Vehicle pairs: the barrier acts on a point a distance l ahead of each Dubins vehicle,
-q = p + l e(theta), whose velocity q' = v e + l omega e_perp is linear in the inputs
-(v, omega), so a QP over them can steer as well as slow. As |p_i - p_j|_xy >=
-|q_i - q_j| - 2 l, h = max(0, |q_i - q_j| - 2 l - margin)^2 + dz^2 - D^2 >= 0 keeps a 3D
-distance of at least D with `margin` to spare horizontally (for tracking error), and
-vanishes for vehicles on layers at least D apart; the altitudes follow their predicted
-climbs. Geofence (convex, corners rounded) and no-fly polygons: a fixed-wing vehicle cannot
-stop, so the barrier is the distance left once it has turned back at full rate,
-h = d - margin - R (1 - cos a) with a the heading's outward angle. Every step asks
-h' >= -gamma h of every barrier, softened by a heavily weighted slack: with bounded inputs
-a QP may have no exact answer, and the filter must always give one (FilterStats counts).
+A fixed-wing vehicle cannot stop, so the barriers are built on a backup manoeuvre that
+every vehicle can always fly and that keeps it in a known disc: turn clockwise at the full
+rate omega_b at constant speed v, a loiter circle of radius r = v / omega_b about the centre
+c = p + r e_R (e_R the heading turned right). The barriers ask that these discs keep apart
+and clear of the fence and the no-fly zones (the evasive circles of Squires, Pierpaoli and
+Egerstedt, "Constructive barrier certificates with applications to fixed-wing aircraft
+collision avoidance", CCTA 2018):
+
+- pair:     h = g |g| + dz^2 - D^2,  g = |c_i - c_j| - r_i - r_j - margin
+- geofence: h = n_e . c - o_e - r - margin  for each edge e of the convex fence
+- no-fly:   h = d(c) - r - margin, d the distance of c outside the polygon.
+
+h >= 0 keeps the vehicles D apart in 3D (|p - c| = r) and inside the fence, and the
+backup (every vehicle turning clockwise at full rate, holding its speed) leaves every
+centre and radius where it is, so h' = 0 for every barrier at once: from any state where
+all hold, the QP asking h' >= -gamma h of all of them has an exact answer (the old
+heading-based barriers each had one alone but not together, and a crowd at the fence made
+the QP choose between a pair and the fence). The centres' velocity
+c' = v (1 + omega / omega_b) e + (v' / omega_b) e_R is linear in the inputs (the speed at
+a step's end, the yaw rate), so each barrier gives one linear row. A heavily weighted slack
+still softens every row: a state outside the set (a gust, a late report, a launch too
+close) must get the best input, not none (FilterStats counts such steps).
 
 The QP is built once per team size with cvxpy parameters (DPP), so a solve only maps new
 parameter values. It is solved only where the SMC command breaks a barrier (elsewhere the
@@ -28,6 +39,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+import warnings
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -40,18 +52,14 @@ from smc.vehicles import Limits, Model
 
 log = logging.getLogger(__name__)
 
-# Cost of a unit (length/s) of barrier violation, against ~1 for the whole command. With
-# bounded inputs not every barrier can always be met; then vehicles and no-fly zones come
-# before the geofence (measured on `crowded`: with equal weights two vehicles squeezed into
-# a fence corner collided; with these the fence yields a few feet instead).
+# Cost of a unit (length/s) of barrier violation, against ~1 for the whole command: only a
+# state already outside the safe set needs slack (the backup answers every row otherwise);
+# then vehicles and no-fly zones come before the geofence.
 SLACK_WEIGHT = {"pair": 1e5, "no_fly": 1e5, "fence": 1e4}
-# The keep-out barriers leave room to turn back at this many times the smallest turn radius:
-# two vehicles side by side must both turn back in time without crossing, and at 1x a
-# crowded mission's QPs had to choose between the fence and a pair (measured on `crowded`).
-KEEP_OUT_TURN_FACTOR = 2.0
 TOL = 1e-9  # a barrier row is broken if short by more than this (length/s)
 HOLD_MARGIN = 0.2  # the QP asks this much more of each row (length/s), so its input stays
-#                    safe for the next steps as the geometry moves
+#                    safe for the next steps as the geometry moves; never more than h' >= 0
+#                    near a barrier's edge, which the backup gives
 
 
 @dataclass
@@ -81,20 +89,18 @@ class SafetyFilter:
         self.limits = limits
         self.dt = float(dt)
         self.climb_rate = float(climb_rate)
-        self.ell = 0.0 if self.model == Model.POINT else spec.lookahead
         self.D = spec.min_separation
         self.gamma = spec.gamma
         self.hold = max(1, int(round(spec.period / dt)))  # steps a QP's input is kept
-        self.turn_radius = 0.0 if self.model == Model.POINT else limits.v_max / max(
-            abs(limits.w_min), abs(limits.w_max))
-        self.keep_out_radius = KEEP_OUT_TURN_FACTOR * self.turn_radius
-        # corners rounded to rho = R + margin + s0: the level lines of the distance to the
-        # fence are circles of radius sd round the inner corner, and their curvature 1 / sd
-        # is capped at 1 / s0 only where sd < s0, i.e. further than R + margin from the
-        # fence, where h > 0 whatever the heading
-        self.fence_s0 = 0.5 * self.keep_out_radius
-        self.fence_rho = self.keep_out_radius + spec.margin + self.fence_s0
-        self.fence = _fence(spec, region, self.fence_rho)  # (inner polygon, its path) or None
+        if self.model == Model.POINT:
+            self.omega_b, self.r_max = math.inf, 0.0  # the backup: stop (r = 0, c = p)
+        else:
+            if limits.w_min >= 0:
+                raise ValueError("safety filter: the backup manoeuvre turns clockwise, "
+                                 f"but the smallest turn rate is {limits.w_min} >= 0")
+            self.omega_b = -limits.w_min
+            self.r_max = limits.v_max / self.omega_b
+        self.fence = _fence(spec, region, self.r_max + spec.margin)  # (normals, offsets)
         self.no_fly = [np.asarray(z.polygon, dtype=float) for z in spec.no_fly]
         self._no_fly_paths = [MplPath(p) for p in self.no_fly]
         lim = limits
@@ -108,43 +114,80 @@ class SafetyFilter:
     # -- barriers ------------------------------------------------------------------------
     def n_rows(self, n: int) -> int:
         pairs = n * (n - 1) // 2 if self.D > 0 else 0
-        fence = n if self.fence is not None else 0
+        fence = n * len(self.fence[1]) if self.fence is not None else 0
         return pairs + fence + n * len(self.no_fly)
 
-    def rows(self, p: np.ndarray, theta: np.ndarray, z: np.ndarray, zdot: np.ndarray):
+    def circles(self, p: np.ndarray, theta: np.ndarray, v0: np.ndarray):
+        """The backup's loiter circles and how the inputs move them, vectorised.
+
+        p (..., 2), theta, v0 (...) the speed a step starts with. Returns the centres c
+        (..., 2), radii r (...), and c' = Gc u + gc, r' = gr . u + kr for inputs u:
+        Gc (..., 2, 2), gc (..., 2), gr (..., 2), kr (...)."""
+        shape = theta.shape
+        e = np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+        e_r = np.stack([e[..., 1], -e[..., 0]], axis=-1)  # the heading turned right
+        Gc, gc = np.zeros(shape + (2, 2)), np.zeros(shape + (2,))
+        gr, kr = np.zeros(shape + (2,)), np.zeros(shape)
+        if self.model == Model.POINT:  # c = p, c' = u
+            Gc[:] = np.eye(2)
+            return p.copy(), np.zeros(shape), Gc, gc, gr, kr
+        wb = self.omega_b
+        if self.model == Model.DUBINS1:
+            # the speed is an input: r = v_max / omega_b (a slower circle lies inside it),
+            # c' = (v + r omega) e, zero for the backup (v_max, -omega_b)
+            r = np.full(shape, self.r_max)
+            Gc[..., 0], Gc[..., 1] = e, r[..., None] * e
+        else:
+            # the speed is a state, u = (v at the step's end, omega): r = v0 / omega_b,
+            # c' = v0 (1 + omega / omega_b) e + (v - v0) / (dt omega_b) e_R
+            v0 = np.clip(v0, self.limits.v_min, self.limits.v_max)
+            r = v0 / wb
+            k = 1.0 / (self.dt * wb)
+            Gc[..., 0], Gc[..., 1] = k * e_r, (v0 / wb)[..., None] * e
+            gc = v0[..., None] * e - (k * v0)[..., None] * e_r
+            gr[..., 0], kr = k, -k * v0
+        return p + r[..., None] * e_r, r, Gc, gc, gr, kr
+
+    def rows(self, p: np.ndarray, theta: np.ndarray, v0: np.ndarray, z: np.ndarray,
+             zdot: np.ndarray):
         """Barrier rows A u >= b for steps of N vehicles, vectorised over steps.
 
-        p: (T, N, 2) positions, theta: (T, N), z, zdot: (T, N) altitudes and climb rates,
-        mission frame. Returns A (T, R, N, 2) and b (T, R): row r asks
-        sum_i A[r, i] . u_i >= b[r], in length/s.
+        p: (T, N, 2) positions, theta, v0: (T, N) headings and speeds the steps start
+        with, z, zdot: (T, N) altitudes and climb rates, mission frame. Returns
+        A (T, R, N, 2) and b (T, R): row r asks sum_i A[r, i] . u_i >= b[r], in length/s.
         """
+        return self._barriers(p, theta, v0, z, zdot)[:2]
+
+    def values(self, p: np.ndarray, theta: np.ndarray, v0: np.ndarray, z: np.ndarray):
+        """The barriers h (T, R) themselves, in `rows` order (>= 0: safe; for checks)."""
+        return self._barriers(p, theta, v0, z, np.zeros_like(z))[2]
+
+    def _barriers(self, p, theta, v0, z, zdot):
         T, N = theta.shape
-        c, s = np.cos(theta), np.sin(theta)
-        G = np.empty((T, N, 2, 2))  # q' = G u
-        if self.model == Model.POINT:
-            G[:] = np.eye(2)
-        else:
-            G[..., 0, 0], G[..., 1, 0] = c, s
-            G[..., 0, 1], G[..., 1, 1] = -self.ell * s, self.ell * c
-        q = p + self.ell * np.stack([c, s], axis=-1)
-        A_parts, b_parts = [], []
+        c, r, Gc, gc, gr, kr = self.circles(p, theta, v0)
+        m = self.spec.margin
+        A_parts, b_parts, h_parts = [], [], []
         if self.D > 0 and N > 1:
             i, j = np.triu_indices(N, 1)
-            dq = q[:, i] - q[:, j]  # (T, P, 2)
+            dc = c[:, i] - c[:, j]  # (T, P, 2)
             dz = z[:, i] - z[:, j]
-            r = np.maximum(np.linalg.norm(dq, axis=-1), 1e-9)
-            nrm = dq / r[..., None]
-            gap = np.maximum(r - 2 * self.ell - self.spec.margin, 0.0)  # |dp_xy| - margin
-            h = gap ** 2 + dz ** 2 - self.D ** 2
-            # d/dt h = 2 gap (n . dq') + 2 dz dz' >= -gamma h, divided by max(2 gap, 1)
-            scale = 1.0 / np.maximum(2 * gap, 1.0)
-            A = np.zeros((T, len(i), N, 2))
+            dist = np.maximum(np.linalg.norm(dc, axis=-1), 1e-9)
+            nrm = dc / dist[..., None]
+            g = dist - r[:, i] - r[:, j] - m  # the discs' gap less the margin
+            h = g * np.abs(g) + dz ** 2 - self.D ** 2
+            # h' = 2 |g| g' + 2 dz dz', g' = n . (c_i' - c_j') - r_i' - r_j'; the row is
+            # divided by 2 max(|g|, 1), so a pair whose discs touch still has a way apart
+            k = 2.0 * np.maximum(np.abs(g), 1.0)
+            w = 2.0 * np.abs(g) / k
             P = np.arange(len(i))
-            a = (2 * gap * scale)[..., None] * nrm
-            A[:, P, i] = np.einsum("tpa,tpab->tpb", a, G[:, i])
-            A[:, P, j] = -np.einsum("tpa,tpab->tpb", a, G[:, j])
+            A = np.zeros((T, len(i), N, 2))
+            A[:, P, i] = w[..., None] * (np.einsum("tpa,tpab->tpb", nrm, Gc[:, i]) - gr[:, i])
+            A[:, P, j] = -w[..., None] * (np.einsum("tpa,tpab->tpb", nrm, Gc[:, j])
+                                          + gr[:, j])
+            const = w * (np.einsum("tpa,tpa->tp", nrm, gc[:, i] - gc[:, j])
+                         - kr[:, i] - kr[:, j])
             dzdot = zdot[:, i] - zdot[:, j]
-            b = (-self.gamma * h - 2 * dz * dzdot) * scale
+            b = (-self.gamma * h - 2 * dz * dzdot) / k - const
             # layers at least D apart and not closing: safe whatever either does, so the
             # row is left out (else the barrier would slow their approach for nothing)
             apart = (np.abs(dz) >= self.D) & (dz * dzdot >= 0)
@@ -152,55 +195,27 @@ class SafetyFilter:
             b[apart] = -1.0
             A_parts.append(A)
             b_parts.append(b)
+            h_parts.append(np.where(apart, np.inf, h))
         V = np.arange(N)
+        zones = []
         if self.fence is not None:
-            # the fence with corners rounded to radius rho: one normal per vehicle, turning
-            # continuously round a corner, so no two edges ask for opposite turns
-            inner, path = self.fence
-            sd, nrm, corner = _outside_distance(p, inner, path)
-            # round a corner the level lines of d curve toward the vehicle: curvature 1 / sd
-            kappa = np.where(corner & (sd > 0), 1.0 / np.maximum(sd, self.fence_s0), 0.0)
-            A_f, b_f = self._keep_out(self.fence_rho - sd, nrm, c, s,
-                                      self.keep_out_radius, kappa)
-            A = np.zeros((T, N, N, 2))
-            A[:, V, V] = A_f
-            A_parts.append(A)
-            b_parts.append(b_f)
+            normals, offsets = self.fence  # inward, h = n . c - o - r - margin per edge
+            for n_e, o_e in zip(normals, offsets, strict=True):
+                zones.append((c @ n_e - o_e, np.broadcast_to(n_e, c.shape)))
         for poly, path in zip(self.no_fly, self._no_fly_paths, strict=True):
-            d, nrm, corner = _outside_distance(p, poly, path)  # signed, positive outside
-            # round an obstacle's corner the boundary curves away: curvature -1 / d
-            kappa = np.where(corner & (d > 0), -1.0 / np.maximum(d, 1e-9), 0.0)
-            A_z, b_z = self._keep_out(d, -nrm, c, s, self.keep_out_radius, kappa)
+            d, away, _ = _outside_distance(c, poly, path)  # signed, positive outside
+            zones.append((d, away))
+        for d, n_in in zones:
+            h = d - r - m
             A = np.zeros((T, N, N, 2))
-            A[:, V, V] = A_z
+            A[:, V, V] = np.einsum("tna,tnab->tnb", n_in, Gc) - gr
+            const = np.einsum("tna,tna->tn", n_in, gc) - kr
             A_parts.append(A)
-            b_parts.append(b_z)
+            b_parts.append(-self.gamma * h - const)
+            h_parts.append(h)
         if not A_parts:
-            return np.zeros((T, 0, N, 2)), np.zeros((T, 0))
-        return np.concatenate(A_parts, axis=1), np.concatenate(b_parts, axis=1)
-
-    def _keep_out(self, d, n_out, c, s, radius, kappa):
-        """Rows keeping a vehicle at distance d (..., >= margin) from a boundary whose
-        forbidden side is n_out (..., 2), headings cos c, sin s, the boundary's curvature
-        kappa (..., 0 along an edge; the normal turns as the vehicle moves round a corner).
-
-        A Dubins vehicle heading out at sin(a) = n_out . e can still turn back within
-        R (1 - cos a), so h = d - margin - R (1 - cos a) for a > 0. With R twice the
-        smallest turn radius, turning back at full rate makes h' >= 0 along an edge and
-        round a corner of radius >= R, so the QP has an answer for one boundary alone. The
-        point mass stops at once: h = d - margin. Returns coefficients (..., 2) and b."""
-        if self.model == Model.POINT:
-            h = d - self.spec.margin
-            return -n_out, -self.gamma * h
-        out = n_out[..., 0] * c + n_out[..., 1] * s  # sin a: heading's outward part
-        across = -n_out[..., 0] * s + n_out[..., 1] * c  # n_out . e_perp
-        sgn = np.where(across >= 0, 1.0, -1.0)  # turning against it takes the heading in
-        pos = np.maximum(out, 0.0)
-        h = d - self.spec.margin - radius * (1 - np.sqrt(np.maximum(1 - pos ** 2, 0)))
-        # h' = -v sin a - R (sin a / cos a) d(sin a)/dt while heading out, with
-        # d(sin a)/dt = kappa v cos^2 a + omega (n_out . e_perp) and cos a = |n_out . e_perp|
-        A = np.stack([-out - radius * pos * np.abs(across) * kappa, -radius * pos * sgn], axis=-1)
-        return A, -self.gamma * h
+            return np.zeros((T, 0, N, 2)), np.zeros((T, 0)), np.zeros((T, 0))
+        return tuple(np.concatenate(x, axis=1) for x in (A_parts, b_parts, h_parts))
 
     def broken(self, A: np.ndarray, b: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Per step: does u (T, N, 2) break any barrier row?"""
@@ -210,10 +225,24 @@ class SafetyFilter:
         return (lhs < b - TOL).any(axis=1)
 
     # -- the QP --------------------------------------------------------------------------
+    def backup(self, v0: np.ndarray) -> np.ndarray:
+        """The backup manoeuvre's inputs (N, 2) for vehicles at speeds v0 (N,): clockwise
+        at the full rate holding the speed (DUBINS2), at full speed (DUBINS1, whose circle
+        r = v_max / omega_b is), or stopped (the point mass). It keeps every barrier where
+        it is, so it is the answer when the QP has none."""
+        v0 = np.asarray(v0, dtype=float)
+        if self.model == Model.POINT:
+            return np.zeros((len(v0), 2))
+        v = np.clip(v0, self.limits.v_min, self.limits.v_max)
+        if self.model == Model.DUBINS1:
+            v = np.full(len(v0), self.limits.v_max)
+        return np.column_stack([v, np.full(len(v0), -self.omega_b)])
+
     def solve(self, A: np.ndarray, b: np.ndarray, u_nom: np.ndarray, lo: np.ndarray,
-              hi: np.ndarray) -> np.ndarray:
+              hi: np.ndarray, u_backup: np.ndarray | None = None) -> np.ndarray:
         """The input closest to u_nom (weighted) within [lo, hi] meeting A u >= b, rows
-        softened by a heavily weighted slack so a crowded step still gets an answer.
+        softened by a heavily weighted slack so a crowded step still gets an answer; if
+        the solver fails, u_backup (the backup manoeuvre, `backup`), else u_nom clipped.
 
         A: (R, N, 2), b: (R,), u_nom, lo, hi: (N, 2). Returns u (N, 2)."""
         N = u_nom.shape[0]
@@ -222,31 +251,41 @@ class SafetyFilter:
         R = len(b)
         C = np.concatenate([A[np.arange(R), i1], A[np.arange(R), i2]], axis=1)
         C[i1 == i2, 2:] = 0.0  # a one-vehicle row
+        # solved for the change from a reference input (the backup), whose rows are well
+        # scaled where the absolute ones are not (DUBINS2's speed moves the circles fast)
+        ref = np.clip(u_nom if u_backup is None else u_backup, np.minimum(lo, hi), hi)
+        room = np.einsum("rnb,nb->r", A, ref) - b  # how far the reference meets each row
+        # ask HOLD_MARGIN more, so the input stays safe for the next steps, but never more
+        # than the backup gives (it meets every row of a safe state, none of a broken one)
+        extra = HOLD_MARGIN if u_backup is None else np.clip(room, 0.0, HOLD_MARGIN)
         par["C"].value = C
-        par["b"].value = b + HOLD_MARGIN
-        par["u_nom"].value = u_nom.ravel()
-        par["lo"].value = np.minimum(lo, hi).ravel()
-        par["hi"].value = hi.ravel()
+        par["b"].value = extra - room
+        par["u_nom"].value = (u_nom - ref).ravel()
+        par["lo"].value = (np.minimum(lo, hi) - ref).ravel()
+        par["hi"].value = (hi - ref).ravel()
         t0 = time.perf_counter()
         try:
-            prob.solve(solver="CLARABEL")
+            with warnings.catch_warnings():  # an inaccurate answer is checked like any other
+                warnings.simplefilter("ignore", UserWarning)
+                prob.solve(solver="CLARABEL")
             ok = prob.status in ("optimal", "optimal_inaccurate")
         except Exception as e:  # a solver failure must not stop the planner
             ok = False
             if self.stats.failures == 0:
-                log.warning("safety QP failed (%s); keeping the SMC command, clipped", e)
+                log.warning("safety QP failed (%s); flying the backup manoeuvre", e)
         dt = time.perf_counter() - t0
         st = self.stats
         st.solves += 1
         st.solve_times.append(dt)
         if not ok:
             st.failures += 1
-            return np.clip(u_nom, lo, hi)
+            fallback = u_nom if u_backup is None else u_backup
+            return np.clip(fallback, lo, hi)
         slack = float(par["slack"].value.max()) if len(b) else 0.0
         if slack > 1e-6:
             st.slack_steps += 1
             st.max_slack = max(st.max_slack, slack)
-        return np.clip(par["u"].value.reshape(N, 2), lo, hi)
+        return np.clip(ref + par["u"].value.reshape(N, 2), lo, hi)
 
     def warm_up(self, n: int) -> None:
         """Compile the QP of a team of n now (the first solve of a size canonicalises it)."""
@@ -269,7 +308,8 @@ class SafetyFilter:
             i1.append(a)
             i2.append(b)
             w.append(np.full(len(a), SLACK_WEIGHT["pair"]))
-        kinds = ["fence"] * (self.fence is not None) + ["no_fly"] * len(self.no_fly)
+        edges = len(self.fence[1]) if self.fence is not None else 0
+        kinds = ["fence"] * edges + ["no_fly"] * len(self.no_fly)
         for kind in kinds:
             i1.append(np.arange(n))
             i2.append(np.arange(n))
@@ -313,8 +353,9 @@ class SafetyFilter:
 
 
 def _fence(spec: SafetySpec, region: Region, rho: float):
-    """The convex geofence shrunk by rho (the rounded fence is it grown by a disc of rho),
-    counter-clockwise, and its matplotlib Path; None without a fence."""
+    """The convex geofence as half-planes n_e . x >= o_e (inward unit normals (E, 2),
+    offsets (E,)); None without a fence. It must hold a disc of radius rho (the largest
+    loiter circle and the margin), or no vehicle could fly the backup inside it."""
     poly = _fence_polygon(spec, region)
     if poly is None:
         return None
@@ -323,14 +364,16 @@ def _fence(spec: SafetySpec, region: Region, rho: float):
         poly = poly[::-1]  # counter-clockwise: the left normal points inward
     edge = np.roll(poly, -1, axis=0) - poly
     nrm = np.column_stack([-edge[:, 1], edge[:, 0]]) / np.linalg.norm(edge, axis=1)[:, None]
-    off = np.einsum("ea,ea->e", nrm, poly) + rho  # the edges moved inward by rho
+    off = np.einsum("ea,ea->e", nrm, poly)
+    # the fence shrunk by rho: its edges moved inward must keep their direction
     prev = np.roll(np.arange(len(off)), 1)
     M = np.stack([nrm[prev], nrm], axis=1)  # vertex k: on edges k-1 and k
-    inner = np.linalg.solve(M, np.stack([off[prev], off], axis=1)[..., None])[..., 0]
+    inner = np.linalg.solve(M, np.stack([off[prev], off], axis=1)[..., None] + rho)[..., 0]
     e2 = np.roll(inner, -1, axis=0) - inner
     if (np.einsum("ea,ea->e", e2, edge) <= 0).any():
-        raise ValueError(f"geofence: too small for the vehicles' turn radius {rho:.3g}")
-    return inner, MplPath(inner)
+        raise ValueError(f"geofence: too small for the vehicles' loiter circle and margin "
+                         f"({rho:.3g})")
+    return nrm, off
 
 
 def _fence_polygon(spec: SafetySpec, region: Region) -> np.ndarray | None:

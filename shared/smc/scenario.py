@@ -338,13 +338,12 @@ class SafetySpec(_Spec):
     geofence: list[Pair] = []  # convex polygon the vehicles must stay in (mission frame)
     geofence_margin: float | None = None  # or: the region grown by this much
     no_fly: list[ZoneSpec] = []  # polygons never to enter (also zero prior)
-    lookahead: float = 8.0  # distance of the controlled point ahead of the vehicle [length]
     margin: float = 6.0  # added to every distance for tracking error [length]
     gamma: float = 0.3  # barrier decay rate [1/s]: smaller reacts earlier and more gently
     period: float = 0.25  # a QP's input is kept this long while it stays safe [s]
 
     def __post_init__(self) -> None:
-        for name in ("min_separation", "lookahead", "margin"):
+        for name in ("min_separation", "margin"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name}: expected a non-negative length, got {v}")
