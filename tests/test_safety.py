@@ -263,5 +263,4 @@ def test_crowded_600_s_never_brings_a_pair_closer_than_the_minimum():
     d = min_pair_distance(X[full], Y[full], Z[full])
     assert d.min() >= sc.safety.min_separation, (d.min(), ts[full][d.argmin()])
     assert min_distance_to_polygon(X[full], Y[full], TOWER).min() > 0.0
-    fence = [[-50.0, -50.0], [350.0, -50.0], [350.0, 350.0], [-50.0, 350.0]]
-    assert min_distance_to_polygon(X[full], Y[full], fence).max() < 0.0
+    assert min_distance_to_polygon(X[full], Y[full], m.fence).max() < 0.0

@@ -103,8 +103,9 @@ def safety_cost(duration: float = 60.0) -> dict:
         orig, ideal.make_planner = ideal.make_planner, planner_of
         try:
             t0 = time.perf_counter()
-            ideal.simulate(m)
+            res = ideal.simulate(m)
             out[label] = time.perf_counter() - t0
+            out[f"phi_{label}"] = float(res.phi[-1])
         finally:
             ideal.make_planner = orig
     st = made[0].safety.stats
@@ -295,7 +296,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{sf['filtered']}/{sf['replans']} replans filtered, QPs on "
           f"{100 * sf['solves'] / sf['steps']:.0f} % of planner steps, median QP "
           f"{sf['solve_ms']:.2f} ms, {sf['slack']} with slack; "
-          f"{extra:.2f} ms per planner step on average")
+          f"{extra:.2f} ms per planner step on average; phi at 60 s "
+          f"{sf['phi_with']:.4f} with vs {sf['phi_without']:.4f} without")
     if args.skip_runtime:
         return 0
     _evaluation_short()

@@ -214,7 +214,8 @@ def _sim_ideal(mission, out: Path, bar) -> dict:
             f"{mission.duration:g} s (ideal)"
     paths = [(res.x[:, j], res.y[:, j]) for j in range(res.x.shape[1])]
     plots.trajectory_figure(out / "trajectory.png", mission.grid, mission.density, paths,
-                            mission.zones, title=title, units=mission.scenario.region.units)
+                            mission.zones, title=title, units=mission.scenario.region.units,
+                            fence=mission.fence)
     plots.metric_figure(out / "metric.png", res.metric_t, res.phi, title=title)
     return {"phi": res.phi}
 

@@ -185,7 +185,8 @@ def write_outputs(messages, mission: Mission, out: Path, title: str = "") -> dic
     paths = [(a[:, 1], a[:, 2]) for a in (tracks.by_vehicle[v] for v in tracks.vehicles)]
     units = mission.scenario.region.units
     plots.trajectory_figure(out / "trajectory.png", mission.grid, mission.density, paths,
-                            mission.zones, title=title, units=units, labels=tracks.vehicles)
+                            mission.zones, title=title, units=units, labels=tracks.vehicles,
+                            fence=mission.fence)
     plots.metric_figure(out / "metric.png", t, phi, title=title)
     plots.tracking_figure(out / "tracking.png", tracks.by_vehicle, cmd.by_vehicle,
                           title=title, units=units)
@@ -212,7 +213,8 @@ def _write_search(out: Path, messages, targets, mission: Mission, tracks: Tracks
     paths = [(a[:, 1], a[:, 2]) for a in (tracks.by_vehicle[v] for v in tracks.vehicles)]
     plots.search_figure(out / "search.png", mission.grid, paths, targets,
                         final.tracks if final else [], mission.scenario.sensor.radius,
-                        title=title, units=mission.scenario.region.units)
+                        title=title, units=mission.scenario.region.units,
+                        fence=mission.fence)
 
 
 def tracking_error(actual: Tracks, cmd: Tracks) -> dict[int, np.ndarray]:

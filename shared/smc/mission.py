@@ -45,6 +45,13 @@ class Mission:
         return self.start.n
 
     @property
+    def fence(self) -> np.ndarray | None:
+        """The geofence's vertices (mission frame), or None without one."""
+        from smc.safety import fence_polygon
+
+        return fence_polygon(self.scenario.safety, self.region)
+
+    @property
     def shared_layers(self) -> bool:
         vs = self.scenario.vehicles
         return self.n_vehicles > layer_count(vs.altitude, vs.min_vertical_separation)

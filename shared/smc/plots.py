@@ -13,8 +13,9 @@ from matplotlib.patches import Polygon, Rectangle  # noqa: E402
 
 
 def trajectory_figure(path: Path, grid, density, paths, zones=(), title: str = "",
-                      units: str = "", labels=None) -> None:
-    """Trajectories [(x, y), ...] over the prior density, the region outlined, zones hatched."""
+                      units: str = "", labels=None, fence=None) -> None:
+    """Trajectories [(x, y), ...] over the prior density, the region outlined, zones hatched,
+    the geofence (a polygon, if any) dashed."""
     fig, ax = plt.subplots(figsize=(7, 6.2))
     fig.subplots_adjust(left=0.1, right=0.98, bottom=0.08, top=0.94)
     r = grid.region
@@ -40,6 +41,8 @@ def trajectory_figure(path: Path, grid, density, paths, zones=(), title: str = "
         ys += [np.min(y), np.max(y)]
     ax.add_patch(Rectangle((r.x_min, r.y_min), r.width, r.height, fill=False, lw=2,
                            edgecolor="tab:green"))
+    if fence is not None:
+        xs, ys = _draw_fence(ax, fence, xs, ys)
     pad = 0.08 * max(r.width, r.height)
     ax.set_xlim(min(xs) - pad, max(xs) + pad)
     ax.set_ylim(min(ys) - pad, max(ys) + pad)
@@ -107,9 +110,10 @@ def tracking_figure(path: Path, actual: dict, commanded: dict, title: str = "",
 
 
 def search_figure(path: Path, grid, paths, targets, beliefs, radius: float, title: str = "",
-                  units: str = "") -> None:
+                  units: str = "", fence=None) -> None:
     """Adaptive search like the paper's Fig. 10: the trajectory, the estimated targets with
-    circles of radius sqrt(tr P) (their uncertainty), the true targets, the footprint."""
+    circles of radius sqrt(tr P) (their uncertainty), the true targets, the footprint (and
+    the geofence, if any, dashed)."""
     from matplotlib.patches import Circle
 
     fig, ax = plt.subplots(figsize=(7, 6.6))
@@ -131,6 +135,8 @@ def search_figure(path: Path, grid, paths, targets, beliefs, radius: float, titl
         ax.plot(b.x, b.y, "o", ms=4, color=c, mec="k")
     ax.add_patch(Rectangle((r.x_min, r.y_min), r.width, r.height, fill=False, lw=2,
                            edgecolor="tab:green"))
+    if fence is not None:
+        _draw_fence(ax, fence)
     from matplotlib.lines import Line2D
 
     handles = [
@@ -144,11 +150,21 @@ def search_figure(path: Path, grid, paths, targets, beliefs, radius: float, titl
     ]
     ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.85)
     pad = 0.1 * max(r.width, r.height)
-    ax.set_xlim(r.x_min - pad, r.x_max + pad)
-    ax.set_ylim(r.y_min - pad, r.y_max + pad)
+    f = np.asarray(fence if fence is not None else [[r.x_min, r.y_min], [r.x_max, r.y_max]])
+    ax.set_xlim(min(r.x_min, f[:, 0].min()) - pad, max(r.x_max, f[:, 0].max()) + pad)
+    ax.set_ylim(min(r.y_min, f[:, 1].min()) - pad, max(r.y_max, f[:, 1].max()) + pad)
     ax.set_aspect("equal")
     ax.set_xlabel(f"x [{units}]" if units else "x")
     ax.set_ylabel(f"y [{units}]" if units else "y")
     ax.set_title(title or "Adaptive search")
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def _draw_fence(ax, fence, xs=(), ys=()):
+    """The geofence dashed; returns the x and y extents to show, with the fence's."""
+    fence = np.asarray(fence, float)
+    ax.add_patch(Polygon(fence, closed=True, fill=False, lw=1.2, ls="--", edgecolor="tab:red",
+                         label="geofence"))
+    return ([*xs, fence[:, 0].min(), fence[:, 0].max()],
+            [*ys, fence[:, 1].min(), fence[:, 1].max()])

@@ -79,7 +79,7 @@ class FilterStats:
 
 class SafetyFilter:
     """CBF-QP over the inputs of N vehicles: (v, omega) for the Dubins models, the velocity
-    (u_x, u_y) for the point mass (l = 0 there: it is fully actuated)."""
+    (u_x, u_y) for the point mass (its backup is to stop: r = 0, c = p)."""
 
     def __init__(self, spec: SafetySpec, region: Region, model: Model, limits: Limits,
                  dt: float, climb_rate: float):
@@ -203,7 +203,7 @@ class SafetyFilter:
             for n_e, o_e in zip(normals, offsets, strict=True):
                 zones.append((c @ n_e - o_e, np.broadcast_to(n_e, c.shape)))
         for poly, path in zip(self.no_fly, self._no_fly_paths, strict=True):
-            d, away, _ = _outside_distance(c, poly, path)  # signed, positive outside
+            d, away = _outside_distance(c, poly, path)  # signed, positive outside
             zones.append((d, away))
         for d, n_in in zones:
             h = d - r - m
@@ -356,7 +356,7 @@ def _fence(spec: SafetySpec, region: Region, rho: float):
     """The convex geofence as half-planes n_e . x >= o_e (inward unit normals (E, 2),
     offsets (E,)); None without a fence. It must hold a disc of radius rho (the largest
     loiter circle and the margin), or no vehicle could fly the backup inside it."""
-    poly = _fence_polygon(spec, region)
+    poly = fence_polygon(spec, region)
     if poly is None:
         return None
     area2 = np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1])
@@ -376,7 +376,7 @@ def _fence(spec: SafetySpec, region: Region, rho: float):
     return nrm, off
 
 
-def _fence_polygon(spec: SafetySpec, region: Region) -> np.ndarray | None:
+def fence_polygon(spec: SafetySpec, region: Region) -> np.ndarray | None:
     """The geofence's vertices (for plots and checks), or None."""
     if spec.geofence:
         return np.asarray(spec.geofence, dtype=float)
@@ -388,9 +388,8 @@ def _fence_polygon(spec: SafetySpec, region: Region) -> np.ndarray | None:
 
 
 def _outside_distance(q: np.ndarray, poly: np.ndarray, path: MplPath):
-    """Signed distance of points q (..., 2) to a polygon (positive outside), the unit
-    direction in which it grows (away from the nearest boundary point), and whether that
-    point is a vertex."""
+    """Signed distance of points q (..., 2) to a polygon (positive outside) and the unit
+    direction in which it grows (away from the nearest boundary point)."""
     a = poly
     e = np.roll(poly, -1, axis=0) - poly
     rel = q[..., None, :] - a  # (..., E, 2)
@@ -403,8 +402,7 @@ def _outside_distance(q: np.ndarray, poly: np.ndarray, path: MplPath):
     inside = path.contains_points(q.reshape(-1, 2)).reshape(q.shape[:-1])
     sign = np.where(inside, -1.0, 1.0)
     nrm = sign[..., None] * vec / np.maximum(d, 1e-9)[..., None]
-    t = np.take_along_axis(s, k[..., None], axis=-1)[..., 0]
-    return sign * d, nrm, (t <= 0.0) | (t >= 1.0)
+    return sign * d, nrm
 
 
 def min_distance_to_polygon(x, y, poly) -> np.ndarray:
