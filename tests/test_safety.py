@@ -264,3 +264,13 @@ def test_crowded_600_s_never_brings_a_pair_closer_than_the_minimum():
     assert d.min() >= sc.safety.min_separation, (d.min(), ts[full][d.argmin()])
     assert min_distance_to_polygon(X[full], Y[full], TOWER).min() > 0.0
     assert min_distance_to_polygon(X[full], Y[full], m.fence).max() < 0.0
+
+
+def test_a_baseline_with_a_safety_section_warns_that_it_flies_unfiltered(caplog):
+    sc = scenario.load("crowded")
+    sc = msgspec.structs.replace(sc, coordinator=msgspec.structs.replace(
+        sc.coordinator, strategy="lawnmower"))
+    with caplog.at_level("WARNING", logger="smc.mission"):
+        planner = make_planner(Mission.from_scenario(sc))
+    assert not hasattr(planner, "safety") or planner.safety is None
+    assert "flies without it" in caplog.text

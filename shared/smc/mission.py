@@ -6,6 +6,7 @@ not zero everywhere), so those checks live here and raise ScenarioError as the l
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +18,8 @@ from smc.basis import Basis
 from smc.domain import Grid, Region
 from smc.scenario import Scenario, ScenarioError
 from smc.vehicles import Limits, Model, VehicleState
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -117,6 +120,9 @@ def make_planner(m: Mission):
     from smc.safety import SafetyFilter
 
     sc = m.scenario
+    if sc.coordinator.strategy != "smc" and sc.safety.enabled:
+        log.warning("%s: the safety filter ([safety]) steers the SMC strategy only; the %s "
+                    "baseline flies without it", sc.name, sc.coordinator.strategy)
     if sc.coordinator.strategy == "lawnmower":
         return LawnmowerPlanner(m.region, m.limits, sc.sensor.radius, m.n_vehicles,
                                 m.horizon, m.dt)
