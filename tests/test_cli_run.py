@@ -68,6 +68,7 @@ def test_run_writes_logs_log_and_files_and_export_reproduces_them(tmp_path, reap
     for name in ("mission.mcap", "trajectory.csv", "commands.csv", "metric.csv", "prior.npz",
                  "trajectory.png", "metric.png", "tracking.png"):
         assert (out / name).stat().st_size > 0, name
+    assert not (out / "state").exists()  # smc run cannot restart a service: no checkpoints
     assert not children_of(out)
     again = tmp_path / "again"
     e = subprocess.run([sys.executable, "-m", "smc.cli", "export", str(out / "mission.mcap"),

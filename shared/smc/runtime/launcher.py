@@ -64,6 +64,7 @@ class Launch:
     client_config: Path | None = None  # the station's; every service's unless secure
     client_configs: dict[str, Path] = field(default_factory=dict)  # secure: one per process
     procs: dict[str, Proc] = field(default_factory=dict)
+    checkpoints: bool = True  # services checkpoint into state_dir (for restarts)
 
     @property
     def log_dir(self) -> Path:
@@ -103,7 +104,9 @@ class Launch:
         name = process_name(role, ident)
         argv = ["-m", "smc.cli", "service", role, "--scenario", str(self.scenario_path),
                 "--zenoh", str(self.client_config_for(name)), "--id", str(ident),
-                "--mission", self.mission, "--state", str(self.state_dir)]
+                "--mission", self.mission]
+        if self.checkpoints:
+            argv += ["--state", str(self.state_dir)]
         if role == "recorder":
             for old in records.log_segments(self.mcap):  # an earlier mission's log here
                 old.unlink()  # goes, as it always did (a restart, below, adds a segment)
@@ -255,14 +258,15 @@ class Mission:
     def __init__(self, sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None,
                  speed: float = 1.0, duration: float | None = None, seed: int | None = None,
                  mission: str = "default", env: dict | None = None,
-                 strategy: str | None = None, secure: bool = False):
+                 strategy: str | None = None, secure: bool = False, checkpoints: bool = True):
         out.mkdir(parents=True, exist_ok=True)
         eff = effective(sc, vehicles=vehicles, seed=seed, strategy=strategy)
         scenario_path = out / "scenario.toml"
         scenario_path.write_bytes(scenarios.dumps(eff))
         self.scenario = eff
         self.launch = Launch(out, scenario_path, mission, eff.vehicles.count, speed,
-                             duration if duration is not None else eff.mission.duration)
+                             duration if duration is not None else eff.mission.duration,
+                             checkpoints=checkpoints)
         if env:
             self.launch.env.update(env)
         self.keys = Keys(mission)
@@ -413,10 +417,13 @@ def run(sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None, speed
     progress(t, status) is called as the mission goes. Raises LaunchError if a service
     dies unexpectedly (after stopping the rest). secure: TLS links, per-service users and
     the router's access control, with certificates made for this run (security.py).
+    No checkpoints: a dead service ends this run, so they would never be read, and each
+    costs a file replace (~0.25 ms here, ten per mission second with 4 vehicles: at x50 the
+    services fell behind). Mission (tests) and deployments (deploy/smc.env) keep them.
     """
     stop_event = stop_event or threading.Event()
     with Mission(sc, out, vehicles=vehicles, speed=speed, duration=duration, seed=seed,
-                 mission=mission, strategy=strategy, secure=secure) as m:
+                 mission=mission, strategy=strategy, secure=secure, checkpoints=False) as m:
         if m.bring_up(stop_event=stop_event):
             m.start_mission()
             m.fly_until(m.launch.duration, progress, stop_event)
