@@ -72,29 +72,37 @@ def test_barriers_nonnegative_mean_the_backup_flies_safe(model):
     fence = np.array([[-50.0, -50.0], [350.0, -50.0], [350.0, 350.0], [-50.0, 350.0]])
     rng = np.random.default_rng(1)
     p, th, v0, z = _random_states(f, rng, 300, 2, z=(100.0, 125.0))
+    spread = 30.0 if model == "point" else 90.0  # pairs near each other, often too near
+    p[:, 1] = p[:, 0] + rng.uniform(-spread, spread, (300, 2))
     h = f.values(p, th, v0, z)
     P = 1  # rows: the pair, 4 fence edges x 2 vehicles, the tower x 2 vehicles
     fence_ok = (h[:, P:P + 8].reshape(-1, 4, 2) >= 0).all(axis=1)  # (T, 2)
     tower_ok = h[:, P + 8:] >= 0
-    assert h[:, 0].min() < 0 < h[:, 0].max() and fence_ok.any() and (~fence_ok).any()
+    pair_ok = np.isfinite(h[:, 0]) & (h[:, 0] >= 0)
+    assert pair_ok.sum() > 50 and (~pair_ok).sum() > 50
+    assert fence_ok.any() and (~fence_ok).any() and (~tower_ok).any()
     seconds = 2 * np.pi / f.omega_b if model != "point" else 1.0
+    m_ = f.spec.margin - 0.5  # the margin kept, less half a foot for the discrete steps
     for t in range(len(th)):
         path = _fly_backup(f, m, p[t], th[t], v0[t], seconds)  # (S, 2, 2)
-        if h[t, 0] >= 0:
-            d = np.sqrt(((path[:, 0] - path[:, 1]) ** 2).sum(-1) + (z[t, 0] - z[t, 1]) ** 2)
-            assert d.min() >= 20.0 - 0.5, (t, d.min())
+        if pair_ok[t]:  # horizontally the margin beyond what the layers leave to cover
+            dh = np.sqrt(((path[:, 0] - path[:, 1]) ** 2).sum(-1))
+            need = np.sqrt(max(f.D ** 2 - (z[t, 0] - z[t, 1]) ** 2, 0.0))
+            assert dh.min() >= need + m_, (t, dh.min(), need)
         for i in range(2):
             if fence_ok[t, i]:
-                assert min_distance_to_polygon(path[:, i, 0], path[:, i, 1], fence).max() < 0
+                d = min_distance_to_polygon(path[:, i, 0], path[:, i, 1], fence)
+                assert d.max() <= -m_, (t, i, d.max())
             if tower_ok[t, i]:
-                assert min_distance_to_polygon(path[:, i, 0], path[:, i, 1], TOWER).min() > 0
+                d = min_distance_to_polygon(path[:, i, 0], path[:, i, 1], TOWER)
+                assert d.min() >= m_, (t, i, d.min())
 
 
 @pytest.mark.parametrize("model", ["dubins2", "dubins1", "point"])
 def test_barrier_rows_are_the_time_derivative_of_h(model):
     """Each row is h' >= -gamma h: A u - b = (h' + gamma h) / k along the model's motion
-    (finite differences; k = 2 max(|g|, 1) for a pair, 1 otherwise), so the QP
-    constrains what it claims to."""
+    and random climbs (central differences; k = 2 max(|g|, 1) for a pair, 1 otherwise),
+    so the QP constrains what it claims to."""
     m = _crowded(model)
     f = make_planner(m).safety
     rng = np.random.default_rng(2)
@@ -111,10 +119,14 @@ def test_barrier_rows_are_the_time_derivative_of_h(model):
             dp, dth = speed[..., None] * e, u[..., 1]
             dv = (u[..., 0] - v0[t:t + 1]) / m.dt if model == "dubins2" else np.zeros((1, 2))
         eps = 1e-6
-        h0 = f.values(*args, z[t:t + 1])[0]
+        zt = z[t:t + 1]
+        zdot = rng.uniform(-3.0, 3.0, (1, 2))  # climbs: the pair row's 2 dz dz' term
+        h0 = f.values(*args, zt)[0]
         h1 = f.values(args[0] + eps * dp, args[1] + eps * dth, args[2] + eps * dv,
-                      z[t:t + 1])[0]
-        A, b = f.rows(*args, z[t:t + 1], np.zeros((1, 2)))
+                      zt + eps * zdot)[0]
+        h_1 = f.values(args[0] - eps * dp, args[1] - eps * dth, args[2] - eps * dv,
+                       zt - eps * zdot)[0]
+        A, b = f.rows(*args, zt, zdot)
         c, r = f.circles(*args)[:2]
         g = np.linalg.norm(c[0, 0] - c[0, 1]) - r[0, 0] - r[0, 1] - f.spec.margin
         k = np.ones(len(b[0]))
@@ -124,7 +136,7 @@ def test_barrier_rows_are_the_time_derivative_of_h(model):
         if abs(abs(g) - 1.0) < 1e-3 or not np.isfinite(h0[0]):
             continue
         lhs = np.einsum("rnb,nb->r", A[0], u[0]) - b[0]
-        dh = (h1 - h0) / eps
+        dh = (h1 - h_1) / (2 * eps)  # central differences
         ok = np.isfinite(h0)
         assert lhs[ok] == pytest.approx(((dh + f.gamma * h0) / k)[ok], rel=1e-4, abs=1e-4)
 
@@ -138,7 +150,7 @@ def test_the_qp_always_has_an_exact_answer_inside_the_safe_set():
     f = make_planner(m).safety
     f.warm_up(8)
     rng = np.random.default_rng(3)
-    found = 0
+    found = broken_nominal = 0
     while found < 150:
         p, th, v0, z = _random_states(f, rng, 2000, 8, z=(100.0, 130.0))
         safe = (f.values(p, th, v0, z) >= 0).all(axis=1)
@@ -151,9 +163,10 @@ def test_the_qp_always_has_an_exact_answer_inside_the_safe_set():
             ub = f.backup(v0[t])
             assert not f.broken(A, b, ub[None])[0]
             u_nom = rng.uniform(lo, hi)
+            broken_nominal += bool(f.broken(A, b, u_nom[None])[0])
             u = f.solve(A[0], b[0], u_nom, lo, hi, ub)
             assert not f.broken(A, b, u[None])[0]
-    assert f.stats.solves > 100  # most random commands break some row
+    assert broken_nominal > 100  # most random commands break some row
     assert f.stats.slack_steps == 0 and f.stats.failures == 0
 
 
@@ -274,3 +287,47 @@ def test_a_baseline_with_a_safety_section_warns_that_it_flies_unfiltered(caplog)
         planner = make_planner(Mission.from_scenario(sc))
     assert not hasattr(planner, "safety") or planner.safety is None
     assert "flies without it" in caplog.text
+
+
+def test_pairs_kept_vertically_apart_by_their_climbs_are_left_out_and_others_not():
+    """A pair whose predicted climbs keep it min_separation apart from then on has no row
+    (a vehicle reporting 150.1 ft settling on its 150 ft layer above one at 125: not a
+    closing pair); one whose climbs bring it within reach (a layer swap) keeps its row."""
+    m = _crowded()
+    f = make_planner(m).safety
+    t = m.dt * np.arange(101)
+    z, zdot, apart = f.altitudes(np.array([150.1, 125.0]), np.array([150.0, 125.0]), t)
+    assert apart.all() and zdot[0, 0] < 0  # descending 0.1 ft, yet apart
+    z, zdot, apart = f.altitudes(np.array([100.0, 125.0]), np.array([125.0, 100.0]), t)
+    assert not apart.any()  # they cross
+    z, zdot, apart = f.altitudes(np.array([100.0, 140.0]), np.array([100.0, 125.0]), t)
+    assert apart.all()  # closing from 40 to 25 ft: never within 20
+    z, zdot, apart = f.altitudes(np.array([100.0, 140.0]), np.array([100.0, 110.0]), t)
+    reach = 30.0 / f.climb_rate  # the higher one passes 120 ft at 20 / climb_rate
+    assert not apart[t <= reach].any() and not apart[t > reach].any()
+    # the rows agree: in a head-on, co-located pair whose layers stay apart, no pair row
+    p = np.array([[[100.0, 100.0], [110.0, 100.0]]])
+    th, v0 = np.array([[0.0, np.pi]]), np.array([[7.0, 7.0]])
+    zz, zd, ap = (a[:1] for a in f.altitudes(np.array([150.1, 125.0]),
+                                            np.array([150.0, 125.0]), t))
+    A, b = f.rows(p, th, v0, zz, zd, ap)
+    assert not A[0, 0].any() and b[0, 0] < 0
+    A, b = f.rows(p, th, v0, zz, zd)  # the local rule alone: closing, so a row
+    assert A[0, 0].any()
+
+
+def test_nan_in_a_state_is_never_waved_through_and_never_raises():
+    """A NaN pose makes every row of its step broken (not silently met), and the QP on it
+    falls back to the backup manoeuvre instead of raising."""
+    m = _crowded()
+    f = make_planner(m).safety
+    f.warm_up(2)
+    p = np.array([[[100.0, 100.0], [np.nan, 100.0]]])
+    th, v0, z = np.zeros((1, 2)), np.array([[7.0, 7.0]]), np.full((1, 2), 100.0)
+    A, b = f.rows(p, th, v0, z, np.zeros((1, 2)))
+    u = np.array([[[7.0, 0.0], [7.0, 0.0]]])
+    assert f.broken(A, b, u)[0]
+    lo, hi = np.array([[6.65, -0.3]] * 2), np.array([[7.35, 0.3]] * 2)
+    out = f.solve(A[0], b[0], u[0], lo, hi, f.backup(v0[0]))
+    assert np.isfinite(out).all() and f.stats.failures == 1
+    assert out[:, 1] == pytest.approx([-0.3, -0.3])  # the backup: clockwise, full rate

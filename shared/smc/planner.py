@@ -75,10 +75,10 @@ class Planner:
         inside = rollout(int(self.model), n, self.dt, S, *args, kernel_state, record)
         if self.safety is not None:
             z_target = np.asarray(altitudes, dtype=float)
-            z, zdot = self.safety.altitudes(z_target if z0 is None else z0, z_target,
-                                            self.dt * np.arange(n + 1))
+            alt = self.safety.altitudes(z_target if z0 is None else z0, z_target,
+                                        self.dt * np.arange(n + 1))  # z, zdot, apart
             inside = safe_rollout.filtered(self.safety, self.model, self.limits, self.region,
-                                           self.dt, n, S0, args, ks0, record, z, zdot, inside)
+                                           self.dt, n, S0, args, ks0, record, alt, inside)
         x, y = self.region.from_scaled(record[:, :, PX], record[:, :, PY])
         L = self.region.scale
         return Plan(

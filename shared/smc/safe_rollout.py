@@ -97,7 +97,7 @@ def step_with(model: Model, limits: Limits, ks: np.ndarray, u: np.ndarray, L: fl
 
 def filtered(safety: SafetyFilter, model: Model, limits: Limits, region: Region, dt: float,
              n: int, S: np.ndarray, kernel_args: tuple, ks: np.ndarray, record: np.ndarray,
-             z: np.ndarray, zdot: np.ndarray, inside: float) -> float:
+             alt: tuple, inside: float) -> float:
     """Check the nominal rollout in `record` (made from S and ks, which hold the coverage
     and kernel state at the start of the horizon) and, from its first unsafe step on,
     correct it through the QP.
@@ -106,13 +106,15 @@ def filtered(safety: SafetyFilter, model: Model, limits: Limits, region: Region,
     the vehicles again: the rest of the horizon is rolled out fused and checked, up to its
     next unsafe step. Every step thus meets every barrier row (or is the QP's best with
     slack). S, ks end at the end of the horizon; `record` is overwritten from the first
-    unsafe step. Returns the vehicle-time inside the region over the horizon."""
+    unsafe step. alt: the altitude track over the horizon (z, zdot, apart), as
+    `SafetyFilter.altitudes` gives it. Returns the vehicle-time inside the region over the
+    horizon."""
     st = safety.stats
     st.plans += 1
     st.steps += n
     L = region.scale
     mu, Lambda, ih, ax, ay, lim = kernel_args
-    k0 = _first_unsafe(safety, model, region, record, z, zdot)
+    k0 = _first_unsafe(safety, model, region, record, alt)
     if k0 is None:
         return inside
     st.filtered_plans += 1
@@ -127,7 +129,7 @@ def filtered(safety: SafetyFilter, model: Model, limits: Limits, region: Region,
             ks0 = ks.copy()
             inside += rollout(int(model), 1, dt, S, mu, Lambda, ih, ax, ay, lim, ks, rec1)
             p, th, v0, u = controls(model, rec1, region)
-            A, b = safety.rows(p, th, v0, z[k:k + 1], zdot[k:k + 1])
+            A, b = safety.rows(p, th, v0, *(a[k:k + 1] for a in alt))
             lo, hi = bounds(model, limits, ks0, L, dt)
             if u_safe is None or safety.broken(A, b, np.clip(u_safe, lo, hi)[None])[0]:
                 u_safe = safety.solve(A[0], b[0], u[0], lo, hi, safety.backup(v0[0]))
@@ -139,7 +141,7 @@ def filtered(safety: SafetyFilter, model: Model, limits: Limits, region: Region,
         S_try, ks_try, rest = S.copy(), ks.copy(), np.empty((n - k + 1,) + record.shape[1:])
         inside_rest = rollout(int(model), n - k, dt, S_try, mu, Lambda, ih, ax, ay, lim,
                               ks_try, rest)
-        k1 = _first_unsafe(safety, model, region, rest, z[k:], zdot[k:])
+        k1 = _first_unsafe(safety, model, region, rest, tuple(a[k:] for a in alt))
         if k1 is None:
             S[:], ks[:], record[k:] = S_try, ks_try, rest
             return inside + inside_rest
@@ -150,11 +152,11 @@ def filtered(safety: SafetyFilter, model: Model, limits: Limits, region: Region,
     return inside
 
 
-def _first_unsafe(safety, model, region, rec, z, zdot) -> int | None:
+def _first_unsafe(safety, model, region, rec, alt) -> int | None:
     """The first step of a record whose SMC input breaks a barrier row, or None."""
     p, th, v0, u = controls(model, rec, region)
     T = p.shape[0]
-    A, b = safety.rows(p, th, v0, z[:T], zdot[:T])
+    A, b = safety.rows(p, th, v0, *(a[:T] for a in alt))
     broken = safety.broken(A, b, u)
     return int(np.argmax(broken)) if broken.any() else None
 

@@ -19,8 +19,9 @@ collision avoidance", CCTA 2018):
 
 h >= 0 keeps the vehicles D apart in 3D (|p - c| = r) and inside the fence, and the
 backup (every vehicle turning clockwise at full rate, holding its speed) leaves every
-centre and radius where it is, so h' = 0 for every barrier at once: from any state where
-all hold, the QP asking h' >= -gamma h of all of them has an exact answer (the old
+centre and radius where it is, so h' = 0 for every barrier at once (in continuous time and
+for altitudes that keep their vertical separation): from any state where all hold, the QP
+asking h' >= -gamma h of all of them has an exact answer (the old
 heading-based barriers each had one alone but not together, and a crowd at the fence made
 the QP choose between a pair and the fence). The centres' velocity
 c' = v (1 + omega / omega_b) e + (v' / omega_b) e_R is linear in the inputs (the speed at
@@ -149,20 +150,22 @@ class SafetyFilter:
         return p + r[..., None] * e_r, r, Gc, gc, gr, kr
 
     def rows(self, p: np.ndarray, theta: np.ndarray, v0: np.ndarray, z: np.ndarray,
-             zdot: np.ndarray):
+             zdot: np.ndarray, apart: np.ndarray | None = None):
         """Barrier rows A u >= b for steps of N vehicles, vectorised over steps.
 
         p: (T, N, 2) positions, theta, v0: (T, N) headings and speeds the steps start
-        with, z, zdot: (T, N) altitudes and climb rates, mission frame. Returns
-        A (T, R, N, 2) and b (T, R): row r asks sum_i A[r, i] . u_i >= b[r], in length/s.
+        with, z, zdot: (T, N) altitudes and climb rates, mission frame; apart (T, P):
+        pairs whose vertical separation stays >= min_separation (`altitudes`; default:
+        those that are so far apart now and not closing). Returns A (T, R, N, 2) and
+        b (T, R): row r asks sum_i A[r, i] . u_i >= b[r], in length/s.
         """
-        return self._barriers(p, theta, v0, z, zdot)[:2]
+        return self._barriers(p, theta, v0, z, zdot, apart)[:2]
 
     def values(self, p: np.ndarray, theta: np.ndarray, v0: np.ndarray, z: np.ndarray):
         """The barriers h (T, R) themselves, in `rows` order (>= 0: safe; for checks)."""
         return self._barriers(p, theta, v0, z, np.zeros_like(z))[2]
 
-    def _barriers(self, p, theta, v0, z, zdot):
+    def _barriers(self, p, theta, v0, z, zdot, apart=None):
         T, N = theta.shape
         c, r, Gc, gc, gr, kr = self.circles(p, theta, v0)
         m = self.spec.margin
@@ -176,7 +179,7 @@ class SafetyFilter:
             g = dist - r[:, i] - r[:, j] - m  # the discs' gap less the margin
             h = g * np.abs(g) + dz ** 2 - self.D ** 2
             # h' = 2 |g| g' + 2 dz dz', g' = n . (c_i' - c_j') - r_i' - r_j'; the row is
-            # divided by 2 max(|g|, 1), so a pair whose discs touch still has a way apart
+            # divided by 2 max(|g|, 1) (well scaled; at g = 0 only the climbs are in it)
             k = 2.0 * np.maximum(np.abs(g), 1.0)
             w = 2.0 * np.abs(g) / k
             P = np.arange(len(i))
@@ -188,9 +191,10 @@ class SafetyFilter:
                          - kr[:, i] - kr[:, j])
             dzdot = zdot[:, i] - zdot[:, j]
             b = (-self.gamma * h - 2 * dz * dzdot) / k - const
-            # layers at least D apart and not closing: safe whatever either does, so the
-            # row is left out (else the barrier would slow their approach for nothing)
-            apart = (np.abs(dz) >= self.D) & (dz * dzdot >= 0)
+            # vertically at least D apart from now on: safe whatever either does, so the
+            # row is left out (else the barrier would turn them for nothing)
+            if apart is None:
+                apart = (np.abs(dz) >= self.D) & (dz * dzdot >= 0)
             A[apart] = 0.0
             b[apart] = -1.0
             A_parts.append(A)
@@ -222,7 +226,7 @@ class SafetyFilter:
         if A.shape[1] == 0:
             return np.zeros(A.shape[0], dtype=bool)
         lhs = np.einsum("trnb,tnb->tr", A, u)
-        return (lhs < b - TOL).any(axis=1)
+        return ~(lhs >= b - TOL).all(axis=1)  # NaN anywhere: broken, never waved through
 
     # -- the QP --------------------------------------------------------------------------
     def backup(self, v0: np.ndarray) -> np.ndarray:
@@ -249,26 +253,29 @@ class SafetyFilter:
         prob, par = self._problem(N)
         i1, i2 = self._row_vehicles(N)
         R = len(b)
-        C = np.concatenate([A[np.arange(R), i1], A[np.arange(R), i2]], axis=1)
-        C[i1 == i2, 2:] = 0.0  # a one-vehicle row
-        # solved for the change from a reference input (the backup), whose rows are well
-        # scaled where the absolute ones are not (DUBINS2's speed moves the circles fast)
-        ref = np.clip(u_nom if u_backup is None else u_backup, np.minimum(lo, hi), hi)
-        room = np.einsum("rnb,nb->r", A, ref) - b  # how far the reference meets each row
-        # ask HOLD_MARGIN more, so the input stays safe for the next steps, but never more
-        # than the backup gives (it meets every row of a safe state, none of a broken one)
-        extra = HOLD_MARGIN if u_backup is None else np.clip(room, 0.0, HOLD_MARGIN)
-        par["C"].value = C
-        par["b"].value = extra - room
-        par["u_nom"].value = (u_nom - ref).ravel()
-        par["lo"].value = (np.minimum(lo, hi) - ref).ravel()
-        par["hi"].value = (hi - ref).ravel()
         t0 = time.perf_counter()
+        ref = np.clip(u_nom if u_backup is None else u_backup, np.minimum(lo, hi), hi)
         try:
+            C = np.concatenate([A[np.arange(R), i1], A[np.arange(R), i2]], axis=1)
+            C[i1 == i2, 2:] = 0.0  # a one-vehicle row
+            # solved for the change from a reference input (the backup), whose rows are
+            # well scaled where the absolute ones are not (DUBINS2's speed moves the circles
+            # fast)
+            room = np.einsum("rnb,nb->r", A, ref) - b  # how far the reference meets each row
+            # ask HOLD_MARGIN more, so the input stays safe for the next steps, but never
+            # more than the backup gives (it meets every row of a safe state)
+            extra = HOLD_MARGIN if u_backup is None else np.clip(room, 0.0, HOLD_MARGIN)
+            par["C"].value = C  # cvxpy refuses NaN or inf here: a failure, below
+            par["b"].value = extra - room
+            par["u_nom"].value = (u_nom - ref).ravel()
+            par["lo"].value = (np.minimum(lo, hi) - ref).ravel()
+            par["hi"].value = (hi - ref).ravel()
             with warnings.catch_warnings():  # an inaccurate answer is checked like any other
                 warnings.simplefilter("ignore", UserWarning)
+                t0 = time.perf_counter()
                 prob.solve(solver="CLARABEL")
-            ok = prob.status in ("optimal", "optimal_inaccurate")
+            ok = prob.status in ("optimal", "optimal_inaccurate") and \
+                np.isfinite(par["u"].value).all()
         except Exception as e:  # a solver failure must not stop the planner
             ok = False
             if self.stats.failures == 0:
@@ -343,14 +350,31 @@ class SafetyFilter:
     # -- altitudes -------------------------------------------------------------------------
     def altitudes(self, z0: np.ndarray, z_target: np.ndarray, t: np.ndarray):
         """Predicted altitude and climb rate of each vehicle at times t after now: straight
-        to its layer at the climb-rate limit. Returns z, zdot of shape (len(t), N)."""
-        dz = np.asarray(z_target, float) - np.asarray(z0, float)
+        to its layer at the climb-rate limit; and, per pair, whether its vertical
+        separation stays >= min_separation from each time on. Returns z, zdot (len(t), N)
+        and apart (len(t), P), pairs in np.triu_indices order."""
+        z0, z_target = np.asarray(z0, float), np.asarray(z_target, float)
+        dz = z_target - z0
         reach = np.abs(dz) / self.climb_rate
-        tt = np.asarray(t, float)[:, None]
-        climbing = tt < reach
-        z = np.where(climbing, z0 + np.sign(dz) * self.climb_rate * tt, z_target)
-        return z, np.where(climbing, np.sign(dz) * self.climb_rate, 0.0)
+        rate = np.sign(dz) * self.climb_rate
 
+        def at(k, tau):  # altitude of vehicles k at times tau (same shape)
+            return np.where(tau < reach[k], z0[k] + rate[k] * tau, z_target[k])
+
+        tt = np.asarray(t, float)
+        n = np.arange(len(z0))
+        z = at(n, tt[:, None])
+        zdot = np.where(tt[:, None] < reach, rate, 0.0)
+        # a pair's dz is piecewise linear with kinks where either reaches its layer: its
+        # smallest size from t on is at t or at one of those later times, unless it changes
+        # sign (passing through zero) on the way
+        i, j = np.triu_indices(len(z0), 1)
+        now = np.broadcast_to(tt[:, None], (len(tt), len(i)))
+        gaps = np.stack([at(i, c) - at(j, c) for c in
+                         (now, np.maximum(now, reach[i]), np.maximum(now, reach[j]))])
+        same_sign = (np.sign(gaps) == np.sign(gaps[0])).all(axis=0)
+        apart = same_sign & (np.abs(gaps).min(axis=0) >= self.D)
+        return z, zdot, apart
 
 def _fence(spec: SafetySpec, region: Region, rho: float):
     """The convex geofence as half-planes n_e . x >= o_e (inward unit normals (E, 2),
@@ -365,14 +389,15 @@ def _fence(spec: SafetySpec, region: Region, rho: float):
     edge = np.roll(poly, -1, axis=0) - poly
     nrm = np.column_stack([-edge[:, 1], edge[:, 0]]) / np.linalg.norm(edge, axis=1)[:, None]
     off = np.einsum("ea,ea->e", nrm, poly)
-    # the fence shrunk by rho: its edges moved inward must keep their direction
-    prev = np.roll(np.arange(len(off)), 1)
-    M = np.stack([nrm[prev], nrm], axis=1)  # vertex k: on edges k-1 and k
-    inner = np.linalg.solve(M, np.stack([off[prev], off], axis=1)[..., None] + rho)[..., 0]
-    e2 = np.roll(inner, -1, axis=0) - inner
-    if (np.einsum("ea,ea->e", e2, edge) <= 0).any():
-        raise ValueError(f"geofence: too small for the vehicles' loiter circle and margin "
-                         f"({rho:.3g})")
+    # the largest disc inside (Chebyshev centre, an LP): max r, n_e . x - r >= o_e
+    from scipy.optimize import linprog
+
+    lp = linprog(c=[0.0, 0.0, -1.0], A_ub=np.column_stack([-nrm, np.ones(len(off))]),
+                 b_ub=-off, bounds=[(None, None), (None, None), (0.0, None)])
+    if not lp.success or -lp.fun < rho:
+        inside = -lp.fun if lp.success else 0.0
+        raise ValueError(f"geofence: its largest inner disc ({inside:.3g}) is smaller than "
+                         f"the vehicles' loiter circle and margin ({rho:.3g})")
     return nrm, off
 
 

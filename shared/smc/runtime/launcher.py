@@ -5,9 +5,10 @@ scouting off) and every service as its own client process; the launcher waits un
 liveliness token is up, announces the mission start (the shared, sped-up clock), shows
 progress, stops everything cleanly at the end or on Ctrl-C, and fails naming the service
 if one dies. Logs go to DIR/logs; the record to DIR/mission.mcap, then the same files as
-`smc sim` (plus commands.csv and tracking.png) are exported from it. Services checkpoint
-into DIR/state; `Mission.restart` respawns a killed one, which rejoins the running
-mission and restores its checkpoint (a restarted recorder writes DIR/mission.1.mcap, ...).
+`smc sim` (plus commands.csv and tracking.png) are exported from it. In a `Mission`
+(checkpoints=True, the default) services checkpoint into DIR/state and `Mission.restart`
+respawns a killed one, which rejoins the running mission and restores its checkpoint (a
+restarted recorder writes DIR/mission.1.mcap, ...); `run` (smc run) writes none.
 """
 
 from __future__ import annotations
@@ -358,7 +359,7 @@ class Mission:
         mission its own credentials) and state folder. It rejoins as a late joiner: asks
         the station for the mission start, starts at once, restores its checkpoint. Waits
         until its liveliness token is up (the router: its port); returns the mission time
-        of the respawn."""
+        of the respawn. (Without checkpoints it starts clean.)"""
         old = self.launch.procs.get(name)
         if old is None:
             raise LaunchError(f"no process {name!r} in this mission to restart")
