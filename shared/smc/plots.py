@@ -148,6 +148,8 @@ def search_figure(path: Path, grid, paths, targets, beliefs, radius: float, titl
                label="estimate, circle sqrt(tr P) (dotted: tentative)"),
         Line2D([], [], marker="o", ls="", color="0.5", alpha=0.5, ms=12, label="footprint"),
     ]
+    if fence is not None:
+        handles.append(Line2D([], [], ls="--", color="tab:red", label="geofence"))
     ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.85)
     pad = 0.1 * max(r.width, r.height)
     f = np.asarray(fence if fence is not None else [[r.x_min, r.y_min], [r.x_max, r.y_max]])
