@@ -135,8 +135,9 @@ def search_figure(path: Path, grid, paths, targets, beliefs, radius: float, titl
         ax.plot(b.x, b.y, "o", ms=4, color=c, mec="k")
     ax.add_patch(Rectangle((r.x_min, r.y_min), r.width, r.height, fill=False, lw=2,
                            edgecolor="tab:green"))
+    xs, ys = [r.x_min, r.x_max], [r.y_min, r.y_max]
     if fence is not None:
-        _draw_fence(ax, fence)
+        xs, ys = _draw_fence(ax, fence, xs, ys)
     from matplotlib.lines import Line2D
 
     handles = [
@@ -152,9 +153,8 @@ def search_figure(path: Path, grid, paths, targets, beliefs, radius: float, titl
         handles.append(Line2D([], [], ls="--", color="tab:red", label="geofence"))
     ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.85)
     pad = 0.1 * max(r.width, r.height)
-    f = np.asarray(fence if fence is not None else [[r.x_min, r.y_min], [r.x_max, r.y_max]])
-    ax.set_xlim(min(r.x_min, f[:, 0].min()) - pad, max(r.x_max, f[:, 0].max()) + pad)
-    ax.set_ylim(min(r.y_min, f[:, 1].min()) - pad, max(r.y_max, f[:, 1].max()) + pad)
+    ax.set_xlim(min(xs) - pad, max(xs) + pad)
+    ax.set_ylim(min(ys) - pad, max(ys) + pad)
     ax.set_aspect("equal")
     ax.set_xlabel(f"x [{units}]" if units else "x")
     ax.set_ylabel(f"y [{units}]" if units else "y")

@@ -29,10 +29,9 @@ def controls(model: Model, rec: np.ndarray, region: Region):
     th = rec[:-1, :, THETA]
     v0 = rec[:-1, :, SPEED] * L
     if model == Model.POINT:
-        v = rec[:-1, :, SPEED] * L
-        u = np.stack([v * np.cos(th), v * np.sin(th)], axis=-1)
+        u = np.stack([v0 * np.cos(th), v0 * np.sin(th)], axis=-1)
     elif model == Model.DUBINS1:
-        u = np.stack([rec[:-1, :, SPEED] * L, rec[:-1, :, TURN]], axis=-1)
+        u = np.stack([v0, rec[:-1, :, TURN]], axis=-1)
     else:
         u = np.stack([rec[1:, :, SPEED] * L, rec[1:, :, TURN]], axis=-1)
     return p, th, v0, u
