@@ -23,14 +23,18 @@ demo: $(STAMP)
 	@echo "Figures: $(OUT)/demo/trajectory.png, metric.png and tracking.png;" \
 	      "log: $(OUT)/demo/mission.mcap (Foxglove); process logs: $(OUT)/demo/logs/"
 
+# The layering contracts first (pyproject.toml, [tool.importlinter]): a layering break fails
+# the run before any test does.
 test: $(STAMP)
+	$(VENV)/bin/lint-imports --no-logo
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
-	$(PY) -m smc.bench
+	$(PY) -m smc.app.benchmarks
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check shared services tests
+	$(VENV)/bin/lint-imports --no-logo
 
 clean:
 	rm -rf $(VENV) $(OUT) build *.egg-info

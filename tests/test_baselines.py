@@ -7,14 +7,14 @@ import sys
 import numpy as np
 import pytest
 
-from smc import experiments as ex
 from smc import scenario
+from smc.app import experiments as ex
 from smc.baselines import LawnmowerPlanner, RandomBilliardPlanner, _lawnmower_path
 from smc.basis import Basis
 from smc.coverage import CoverageState
 from smc.domain import Region
 from smc.mission import Mission
-from smc.vehicles import Limits, VehicleState
+from smc.vehicles import Limits, TeamState
 
 REGION = Region(0.0, 200.0, 0.0, 200.0)
 
@@ -42,11 +42,11 @@ def test_lawnmower_commands_follow_the_path_from_where_the_vehicle_is():
     lim = Limits()
     lp = LawnmowerPlanner(REGION, lim, 25.0, 1, horizon=5.0, dt=0.05)
     cov = CoverageState(Basis(2), REGION, np.zeros((3, 3)))
-    st = VehicleState([100.0], [24.0], [0.0], [10.0], [0.0])
+    st = TeamState([100.0], [24.0], [0.0], [10.0], [0.0])
     plan = lp.plan(st, cov, [50.0], t0=3.0)
     assert plan.t[0] == 3.0 and plan.x.shape == (101, 1)
     assert abs(plan.y[0, 0] - 25.0) < 1e-6 and abs(plan.x[0, 0] - 100.0) < 1.0
-    later = lp.plan(VehicleState([plan.x[20, 0]], [plan.y[20, 0]], [0.0], [10.0], [0.0]),
+    later = lp.plan(TeamState([plan.x[20, 0]], [plan.y[20, 0]], [0.0], [10.0], [0.0]),
                     cov, [50.0], t0=4.0)
     np.testing.assert_allclose(later.x[0, 0], plan.x[20, 0], atol=0.5)  # progress kept
 
@@ -55,13 +55,13 @@ def test_random_billiard_stays_near_the_region_within_limits():
     lim = Limits()
     rb = RandomBilliardPlanner(REGION, lim, horizon=5.0, dt=0.05, seed=1)
     cov = CoverageState(Basis(2), REGION, np.zeros((3, 3)))
-    st = VehicleState([100.0], [100.0], [0.3], [10.0], [0.0])
+    st = TeamState([100.0], [100.0], [0.3], [10.0], [0.0])
     xs = []
     for k in range(300):
         plan = rb.plan(st, cov, [50.0], t0=float(k))
         assert np.all(np.abs(plan.turn_rate) <= lim.w_max + 1e-9)
         xs.append(plan.x[:21, 0])
-        st = VehicleState([plan.x[20, 0]], [plan.y[20, 0]], [plan.heading[20, 0]],
+        st = TeamState([plan.x[20, 0]], [plan.y[20, 0]], [plan.heading[20, 0]],
                           [10.0], [plan.turn_rate[20, 0]])
     xs = np.concatenate(xs)
     assert xs.min() > -70 and xs.max() < 270  # returns after every crossing
@@ -70,11 +70,10 @@ def test_random_billiard_stays_near_the_region_within_limits():
 
 @pytest.mark.parametrize("strategy", ["lawnmower", "random"])
 def test_coordinator_flies_the_chosen_strategy(strategy):
+    from smc.app.simulated import build
     from smc.messages import TrajectoryCommand
-    from smc.runtime.launcher import effective
-    from smc.runtime.simulated import build
 
-    sc = effective(scenario.load("search"), strategy=strategy)
+    sc = scenario.effective(scenario.load("search"), strategy=strategy)
     sm = build(Mission.from_scenario(sc, duration=60.0))
     sm.run_until(60.0)
     coord = sm.nodes[("coordinator", 0)].service
@@ -113,7 +112,7 @@ def test_summary_counts_missions_beyond_tf_as_late():
 
 
 def test_bench_search_cli_writes_csv_table_and_figure(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "smc.cli", "bench", "search", "--seeds", "2",
+    proc = subprocess.run([sys.executable, "-m", "smc.app.cli", "bench", "search", "--seeds", "2",
                            "--settings", "nominal", "--strategies", "smc,lawnmower",
                            "--out", str(tmp_path), "--quiet", "--workers", "2"],
                           capture_output=True, text=True, timeout=300)

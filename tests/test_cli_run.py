@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from smc import scenario
-from smc.export import read_mcap
-from smc.runtime import launcher
+from smc.launch import launcher
+from smc_services.recorder.mcap_log import read_mcap
 
 SERVICES = ["router", "recorder", "fusion", "coordinator", "atr-sensor-0", "atr-sensor-1",
             "vehicle-sim-0", "vehicle-sim-1"]
@@ -21,7 +21,7 @@ SERVICES = ["router", "recorder", "fusion", "coordinator", "atr-sensor-0", "atr-
 
 def smc_run(out, *extra, duration="30", speed="20"):
     return subprocess.Popen(
-        [sys.executable, "-m", "smc.cli", "run", "bimodal", "--vehicles", "2", "--speed", speed,
+        [sys.executable, "-m", "smc.app.cli", "run", "bimodal", "--vehicles", "2", "--speed", speed,
          "--duration", duration, "--out", str(out), "--quiet", *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
 
@@ -71,7 +71,7 @@ def test_run_writes_logs_log_and_files_and_export_reproduces_them(tmp_path, reap
     assert not (out / "state").exists()  # smc run cannot restart a service: no checkpoints
     assert not children_of(out)
     again = tmp_path / "again"
-    e = subprocess.run([sys.executable, "-m", "smc.cli", "export", str(out / "mission.mcap"),
+    e = subprocess.run([sys.executable, "-m", "smc.app.cli", "export", str(out / "mission.mcap"),
                         "--out", str(again)], capture_output=True, text=True, timeout=120)
     assert e.returncode == 0, e.stderr
     for name in ("trajectory.csv", "commands.csv", "metric.csv"):
@@ -98,7 +98,7 @@ def test_a_dead_service_fails_the_run_by_name(tmp_path, reap):
     p = smc_run(out, duration="600")
     reap.append(p)
     assert wait_for(lambda: started(out)), "mission never started"
-    victim = subprocess.run(["pgrep", "-f", f"service coordinator --scenario {out}"],
+    victim = subprocess.run(["pgrep", "-f", f"smc_services.coordinator --scenario {out}"],
                             capture_output=True, text=True).stdout.split()
     assert victim
     os.kill(int(victim[0]), signal.SIGKILL)
@@ -111,7 +111,7 @@ def test_a_dead_service_fails_the_run_by_name(tmp_path, reap):
 
 def test_killed_recorder_loses_at_most_a_second(tmp_path):
     speed = 20.0
-    with launcher.Mission(scenario.load("bimodal"), tmp_path, vehicles=2, speed=speed,
+    with launcher.ProcessMission(scenario.load("bimodal"), tmp_path, vehicles=2, speed=speed,
                           duration=60.0, mission="rec") as m:
         m.bring_up(timeout=90)
         m.start_mission()
@@ -128,7 +128,7 @@ def test_killed_recorder_loses_at_most_a_second(tmp_path):
 def test_search_runs_over_zenoh_too(tmp_path, reap):
     out = tmp_path / "search"
     p = subprocess.Popen(
-        [sys.executable, "-m", "smc.cli", "run", "search", "--speed", "20", "--duration",
+        [sys.executable, "-m", "smc.app.cli", "run", "search", "--speed", "20", "--duration",
          "60", "--out", str(out), "--quiet"], stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     reap.append(p)

@@ -6,11 +6,11 @@ import sys
 import numpy as np
 import pytest
 
-from smc import records
+from smc.app import records
 
 
 def smc(*args, check=True):
-    proc = subprocess.run([sys.executable, "-m", "smc.cli", *args], capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "smc.app.cli", *args], capture_output=True,
                           text=True, timeout=300)
     if check and proc.returncode != 0:
         raise AssertionError(f"smc {' '.join(args)} failed:\n{proc.stderr}")

@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from smc.export import read_mcap
+from smc.launch.launcher import Proc, free_port, wait_port
 from smc.messages import TrajectoryCommand, TruePose
-from smc.runtime.launcher import Proc, free_port, wait_port
+from smc_services.recorder.mcap_log import read_mcap
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"

@@ -17,12 +17,10 @@ import time
 
 import numpy as np
 import pytest
-from smc_services.fusion import tracker_for
 
-from smc import checkpoint, records
 from smc import scenario as scenarios
-from smc.checkpoint import Checkpoints
-from smc.export import export_mcap, read_log, read_mcap
+from smc.app.export import export_mcap
+from smc.launch import launcher
 from smc.messages import (
     Look,
     MissionStatus,
@@ -32,8 +30,12 @@ from smc.messages import (
     VehicleState,
 )
 from smc.mission import Mission as MissionModel
-from smc.runtime import launcher
+from smc.runtime import checkpoint
+from smc.runtime.checkpoint import Checkpoints
 from smc.runtime.service import Context
+from smc_services.fusion import tracker_for
+from smc_services.recorder import mcap_log
+from smc_services.recorder.mcap_log import read_log, read_mcap
 
 SPEED = 20.0
 DOWN_WALL = 1.0  # s of wall time between a kill and its restart
@@ -169,18 +171,19 @@ def test_tracks_come_back_from_a_checkpoint(tmp_path):
 
 def test_log_segments_are_numbered_in_order(tmp_path):
     log = tmp_path / "mission.mcap"
-    assert records.next_segment(log) == log and records.log_segments(log) == []
+    assert mcap_log.next_segment(log) == log and mcap_log.log_segments(log) == []
     for name in ("mission.mcap", "mission.1.mcap", "mission.2.mcap", "mission.10.mcap",
                  "mission.x.mcap", "missionB.3.mcap"):
         (tmp_path / name).write_bytes(b"")
-    assert [p.name for p in records.log_segments(log)] == [
+    assert [p.name for p in mcap_log.log_segments(log)] == [
         "mission.mcap", "mission.1.mcap", "mission.2.mcap", "mission.10.mcap"]
-    assert records.next_segment(log).name == "mission.11.mcap"
+    assert mcap_log.next_segment(log).name == "mission.11.mcap"
 
 
 def test_a_log_is_readable_record_by_record_and_whole_at_a_clean_close(tmp_path):
     from mcap.reader import make_reader
-    from smc_services.recorder.sinks import McapSink
+
+    from smc_services.recorder.mcap_log import McapSink
 
     sc = scenarios.load("bimodal")
     state = VehicleState(vehicle=0, t=1.0, x=1.0, y=2.0, z=3.0, heading=0.1, speed=5.0,
@@ -233,7 +236,7 @@ def flown(tmp_path_factory):
     f.out = tmp_path_factory.mktemp("faults")
     wall = time.monotonic()
     sc = scenarios.load("search")
-    m = launcher.Mission(sc, f.out, vehicles=2, speed=SPEED, mission="faults")  # T_f: 600 s
+    m = launcher.ProcessMission(sc, f.out, vehicles=2, speed=SPEED, mission="faults")  # T_f: 600 s
     try:
         m.bring_up(timeout=90)
         m.start_mission()
@@ -389,7 +392,7 @@ def test_a_restarted_recorder_keeps_the_log_and_adds_a_segment(flown, tmp_path):
     name = "recorder"
     t_kill = flown.kills[name]
     old, new = flown.out / "mission.mcap", flown.out / "mission.1.mcap"
-    assert records.log_segments(old) == [old, new]
+    assert mcap_log.log_segments(old) == [old, new]
     _, first = read_mcap(old)
     _, second = read_mcap(new)
     # nothing the recorder had handled is lost at the SIGKILL (it writes through): the last

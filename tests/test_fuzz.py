@@ -10,6 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from smc import scenario
+from smc.app.simulated import build
 from smc.messages import (
     ALL_TYPES,
     Codec,
@@ -19,7 +20,6 @@ from smc.messages import (
     VehicleState,
 )
 from smc.mission import Mission
-from smc.runtime.simulated import build
 
 SAMPLES = [
     VehicleState(vehicle=1, t=2.0, x=10.0, y=20.0, z=50.0, heading=0.5, speed=7.0,

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from smc.altitude import assign_layers, layer_count
+from smc.app.ideal import simulate
 from smc.coverage import CoverageState
-from smc.ideal import simulate
 from smc.mission import Mission
 from smc.planner import Planner
-from smc.vehicles import Model, VehicleState
+from smc.vehicles import Model, TeamState
 
 MODELS = ["point", "dubins1", "dubins2"]
 
@@ -68,7 +68,7 @@ def test_vehicle_started_outside_comes_back(bimodal, model):
     m = Mission.from_scenario(bimodal, vehicles=1, model=model)
     r = m.region
     # 60 ft south-west of the corner, heading further away.
-    start = VehicleState([r.x_min - 60.0], [r.y_min - 60.0], [-3 * math.pi / 4], [7.5], [0.0])
+    start = TeamState([r.x_min - 60.0], [r.y_min - 60.0], [-3 * math.pi / 4], [7.5], [0.0])
     planner = make_planner(m)
     cov = CoverageState(m.basis, m.region, m.mu)
     plan = planner.plan(start, cov, m.altitudes, n_steps=round(60 / m.dt))

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from smc.report_order import ReportOrder
+from smc_services.coordinator.report_order import ReportOrder
 
 
 def _reports(n=50, period=0.1):
@@ -54,7 +54,7 @@ def test_late_duplicate_and_gap():
 
 def test_a_late_report_is_carried_to_now_along_the_command():
     from smc.messages import TrajectoryCommand, VehicleState
-    from smc.prediction import predict
+    from smc_services.coordinator.prediction import predict
 
     w, v, r = 0.3, 9.0, 30.0  # a turn of radius v / w
     t = np.linspace(0.0, 5.0, 51)

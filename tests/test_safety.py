@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from smc import scenario
-from smc.ideal import simulate
+from smc.app.ideal import simulate
+from smc.app.simulated import build
 from smc.messages import TruePose
 from smc.mission import Mission, make_planner
-from smc.runtime.simulated import build
 from smc.safe_rollout import step_with
 from smc.safety import min_distance_to_polygon, min_pair_distance
 from smc.scenario import SafetySpec, ScenarioError

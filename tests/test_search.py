@@ -9,10 +9,10 @@ import sys
 import msgspec
 import numpy as np
 import pytest
-from smc_services.fusion import tracker_for
 
 from smc import scenario, sprt
 from smc.adapted_prior import adapted, clipped_gaussian_cosines, gaussian_coefficients
+from smc.app.simulated import build
 from smc.basis import Basis
 from smc.belief import (
     CONFIRMED,
@@ -29,8 +29,8 @@ from smc.evaluation import score
 from smc.messages import TargetBeliefs
 from smc.mission import Mission
 from smc.prior import gaussian
-from smc.runtime.simulated import build
 from smc.targets import Target, detection_probability, ground_truth, look_detections
+from smc_services.fusion import tracker_for
 
 
 # -- SPRT ---------------------------------------------------------------------------------
@@ -293,7 +293,7 @@ def test_score_definitions():
 
 
 def test_smc_sim_search_writes_targets_and_truth(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "smc.cli", "sim", "search", "--duration",
+    proc = subprocess.run([sys.executable, "-m", "smc.app.cli", "sim", "search", "--duration",
                            "200", "--out", str(tmp_path), "--quiet"], capture_output=True,
                           text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr

@@ -16,12 +16,12 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from smc.export import read_mcap
+from smc.launch import security
+from smc.launch.launcher import Proc, free_port, wait_port
 from smc.messages import Codec, TrajectoryCommand, TruePose, VehicleState
-from smc.runtime import security
 from smc.runtime import zenoh_bus as zb
 from smc.runtime.bus import Keys
-from smc.runtime.launcher import Proc, free_port, wait_port
+from smc_services.recorder.mcap_log import read_mcap
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = "sec"
@@ -38,7 +38,7 @@ def router(tmp_path_factory):
         endpoint, **profile.router_extra()))
     log = d / "router.log"
     with open(log, "wb") as f:
-        popen = subprocess.Popen([sys.executable, "-m", "smc.runtime.router", "--config",
+        popen = subprocess.Popen([sys.executable, "-m", "smc.launch.router", "--config",
                                   str(cfg)], stdout=f, stderr=subprocess.STDOUT,
                                  stdin=subprocess.DEVNULL)
     try:
@@ -176,7 +176,7 @@ def test_the_deployment_files_load_and_name_their_secrets(tmp_path):
 def test_smc_run_secure_flies_and_keeps_its_secrets(tmp_path):
     out = tmp_path / "run"
     p = subprocess.Popen(
-        [sys.executable, "-m", "smc.cli", "run", "bimodal", "--vehicles", "2", "--speed", "20",
+        [sys.executable, "-m", "smc.app.cli", "run", "bimodal", "--vehicles", "2", "--speed", "20",
          "--duration", "40", "--out", str(out), "--quiet", "--secure"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     try:

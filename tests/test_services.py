@@ -4,15 +4,15 @@ and failsafes, the coordinator's joins and leaves, determinism of a whole missio
 import msgspec
 import numpy as np
 import pytest
-from smc_services.vehicle_sim import VehicleSim
 
 from smc import scenario
+from smc.app.simulated import build
 from smc.messages import MissionStatus, TrajectoryCommand, TruePose, VehicleState
 from smc.mission import Mission
 from smc.runtime.bus import Keys
 from smc.runtime.inproc import Simulation
 from smc.runtime.service import Context
-from smc.runtime.simulated import build
+from smc_services.vehicle_sim import VehicleSim
 
 
 def one_vehicle(flight_time=600.0, **sim_spec):

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from smc import scenario
-from smc.export import collect, commanded, read_mcap, tracking_error
+from smc.app.export import collect, commanded, tracking_error
+from smc.launch import launcher
 from smc.messages import (
     Look,
     MissionStatus,
@@ -18,7 +19,7 @@ from smc.messages import (
     TruePose,
     VehicleState,
 )
-from smc.runtime import launcher
+from smc_services.recorder.mcap_log import read_mcap
 
 SPEED = 20.0
 # Tracking bound: a fifth of the camera footprint radius (R = 25 ft). Far below R, the
@@ -30,7 +31,7 @@ TRACKING_P99 = 5.0
 @pytest.fixture
 def mission(tmp_path, request):
     duration = getattr(request, "param", 120.0)
-    m = launcher.Mission(scenario.load("bimodal"), tmp_path, vehicles=2, speed=SPEED,
+    m = launcher.ProcessMission(scenario.load("bimodal"), tmp_path, vehicles=2, speed=SPEED,
                          duration=duration, mission="itest")
     try:
         m.bring_up(timeout=90)

@@ -19,7 +19,7 @@ import numpy as np
 
 from smc.domain import Region
 from smc.planner import Plan
-from smc.vehicles import Limits, VehicleState
+from smc.vehicles import Limits, TeamState
 
 
 class _BaselinePlanner:
@@ -36,8 +36,7 @@ class _BaselinePlanner:
         """A Plan from samples a (n + 1, N, 5): x, y, heading, speed, turn rate."""
         t = (coverage.t if t0 is None else t0) + self.dt * np.arange(a.shape[0])
         return Plan(t=t, x=a[:, :, 0], y=a[:, :, 1], heading=a[:, :, 2], speed=a[:, :, 3],
-                    turn_rate=a[:, :, 4], z=np.asarray(altitudes, float).copy(),
-                    inside_time=0.0)
+                    turn_rate=a[:, :, 4], z=np.asarray(altitudes, float).copy())
 
 
 class LawnmowerPlanner(_BaselinePlanner):
@@ -50,7 +49,7 @@ class LawnmowerPlanner(_BaselinePlanner):
                       for j in range(n_vehicles)]
         self.progress: dict[int, int] = {}
 
-    def plan(self, state: VehicleState, coverage, altitudes, n_steps=None, t0=None,
+    def plan(self, state: TeamState, coverage, altitudes, n_steps=None, t0=None,
              ids=None, z0=None) -> Plan:
         n = self.n_steps if n_steps is None else n_steps
         ids = list(range(state.n)) if ids is None else list(ids)
@@ -136,7 +135,7 @@ class RandomBilliardPlanner(_BaselinePlanner):
         self.rng = np.random.default_rng([seed, 0xB11])
         self.target: dict[int, float] = {}
 
-    def plan(self, state: VehicleState, coverage, altitudes, n_steps=None, t0=None,
+    def plan(self, state: TeamState, coverage, altitudes, n_steps=None, t0=None,
              ids=None, z0=None) -> Plan:
         n = self.n_steps if n_steps is None else n_steps
         ids = list(range(state.n)) if ids is None else list(ids)

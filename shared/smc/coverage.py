@@ -14,6 +14,9 @@ from smc.basis import Basis
 from smc.domain import Region
 from smc.metric import phi
 
+MAX_SAMPLE_GAP = 0.5  # s: a state sample stands for at most this long; a longer silence is
+# not coverage where the vehicle was last seen (the coordinator's S_k and the exported phi)
+
 
 @dataclass
 class CoverageState:

@@ -17,7 +17,7 @@ from smc.altitude import assign_layers, layer_count
 from smc.basis import Basis
 from smc.domain import Grid, Region
 from smc.scenario import Scenario, ScenarioError
-from smc.vehicles import Limits, Model, VehicleState
+from smc.vehicles import Limits, Model, TeamState
 
 log = logging.getLogger(__name__)
 
@@ -33,7 +33,7 @@ class Mission:
     zones: list[np.ndarray]  # zero-prior polygons, mission frame
     model: Model
     limits: Limits
-    start: VehicleState
+    start: TeamState
     altitudes: np.ndarray  # Z_d per vehicle (eq. 33)
     start_z: np.ndarray  # altitude at the start (default: the layer)
     duration: float
@@ -152,7 +152,7 @@ def _density(sc: Scenario, grid: Grid, fail) -> np.ndarray:
         raise fail("prior.file", f"{path}: {e}") from None
 
 
-def _start_state(given, n: int, region: Region, limits: Limits, seed: int) -> VehicleState:
+def _start_state(given, n: int, region: Region, limits: Limits, seed: int) -> TeamState:
     """Start poses from the scenario; the rest drawn (seeded) in the inner 80% of the region."""
     rng = np.random.default_rng(seed)
     x = rng.uniform(region.x_min + 0.1 * region.width, region.x_max - 0.1 * region.width, n)
@@ -162,4 +162,4 @@ def _start_state(given, n: int, region: Region, limits: Limits, seed: int) -> Ve
         x[i], y[i], heading[i] = s.x, s.y, s.heading
     speed = np.full(n, 0.5 * (limits.v_min + limits.v_max))
     turn = np.full(n, 0.5 * (limits.w_min + limits.w_max))
-    return VehicleState(x, y, heading, speed, turn)
+    return TeamState(x, y, heading, speed, turn)

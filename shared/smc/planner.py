@@ -14,7 +14,7 @@ from smc.coverage import CoverageState
 from smc.domain import Region
 from smc.rollout import PX, PY, SPEED, THETA, TURN, rollout
 from smc.safety import SafetyFilter
-from smc.vehicles import Limits, Model, VehicleState
+from smc.vehicles import Limits, Model, TeamState
 
 
 @dataclass
@@ -32,11 +32,10 @@ class Plan:
     speed: np.ndarray
     turn_rate: np.ndarray
     z: np.ndarray
-    inside_time: float  # predicted vehicle-time inside U over the horizon
 
-    def state_at(self, i: int) -> VehicleState:
+    def state_at(self, i: int) -> TeamState:
         """The planned state at sample i, as the planner's next initial condition."""
-        return VehicleState(self.x[i], self.y[i], self.heading[i], self.speed[i],
+        return TeamState(self.x[i], self.y[i], self.heading[i], self.speed[i],
                             self.turn_rate[i])
 
 
@@ -57,7 +56,7 @@ class Planner:
         self._ih = 1.0 / np.sqrt(np.where(basis.k == 0, 1.0, 0.5))  # 1/h_k = ih[k1] ih[k2]
         self.safety = safety
 
-    def plan(self, state: VehicleState, coverage: CoverageState, altitudes,
+    def plan(self, state: TeamState, coverage: CoverageState, altitudes,
              n_steps: int | None = None, t0: float | None = None, ids=None,
              z0=None) -> Plan:
         """Roll the model forward under SMC from `state` at mission time t0 (default: the
@@ -77,7 +76,7 @@ class Planner:
             z_target = np.asarray(altitudes, dtype=float)
             alt = self.safety.altitudes(z_target if z0 is None else z0, z_target,
                                         self.dt * np.arange(n + 1))  # z, zdot, apart
-            inside = safe_rollout.filtered(self.safety, self.model, self.limits, self.region,
+            safe_rollout.filtered(self.safety, self.model, self.limits, self.region,
                                            self.dt, n, S0, args, ks0, record, alt, inside)
         x, y = self.region.from_scaled(record[:, :, PX], record[:, :, PY])
         L = self.region.scale
@@ -85,7 +84,6 @@ class Planner:
             t=(coverage.t if t0 is None else t0) + self.dt * np.arange(n + 1), x=x, y=y,
             heading=record[:, :, THETA], speed=record[:, :, SPEED] * L,
             turn_rate=record[:, :, TURN], z=np.asarray(altitudes, dtype=float).copy(),
-            inside_time=inside,
         )
 
     def warm_up(self, n_vehicles: int = 1) -> None:
@@ -99,7 +97,7 @@ class Planner:
         if self.safety is not None:
             self.safety.warm_up(n_vehicles)
 
-    def initial_state(self, state: VehicleState) -> np.ndarray:
+    def initial_state(self, state: TeamState) -> np.ndarray:
         """Kernel state (px, py, theta, v, omega, alpha, beta), scaled frame.
 
         alpha, beta from the reported speed and yaw rate (the initial conditions of eq. 22),

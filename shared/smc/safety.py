@@ -253,7 +253,7 @@ class SafetyFilter:
         prob, par = self._problem(N)
         i1, i2 = self._row_vehicles(N)
         R = len(b)
-        t0 = time.perf_counter()
+        dt = 0.0  # the solver's time (none if it is not reached)
         ref = np.clip(u_nom if u_backup is None else u_backup, np.minimum(lo, hi), hi)
         try:
             C = np.concatenate([A[np.arange(R), i1], A[np.arange(R), i2]], axis=1)
@@ -274,13 +274,13 @@ class SafetyFilter:
                 warnings.simplefilter("ignore", UserWarning)
                 t0 = time.perf_counter()
                 prob.solve(solver="CLARABEL")
+                dt = time.perf_counter() - t0
             ok = prob.status in ("optimal", "optimal_inaccurate") and \
                 np.isfinite(par["u"].value).all()
         except Exception as e:  # a solver failure must not stop the planner
             ok = False
             if self.stats.failures == 0:
                 log.warning("safety QP failed (%s); flying the backup manoeuvre", e)
-        dt = time.perf_counter() - t0
         st = self.stats
         st.solves += 1
         st.solve_times.append(dt)

@@ -70,7 +70,7 @@ class Limits:
 
 
 @dataclass
-class VehicleState:
+class TeamState:
     """Planar state of N vehicles in the mission frame (the Dubins part of S(t), sec. III.B)."""
 
     x: np.ndarray

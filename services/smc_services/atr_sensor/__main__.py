@@ -1,12 +1,14 @@
-"""Entry point: `smc-atr-sensor --scenario FILE --zenoh CONFIG [--id N] [--mission NAME]`."""
+"""Entry point: `smc-atr-sensor --scenario FILE --zenoh CONFIG [--id N] [--mission NAME]`
+(also `python -m smc_services.atr_sensor`): the atr-sensor service as its own process over Zenoh."""
 
 import sys
 
-from smc.runtime.node import main as _main
+from smc.launch import node
+from smc_services.atr_sensor import AtrSensor
 
 
 def main(argv=None) -> int:
-    return _main("atr-sensor", argv)
+    return node.main(AtrSensor, argv)
 
 
 if __name__ == "__main__":

@@ -35,18 +35,17 @@ import dataclasses
 
 import numpy as np
 
-from smc import checkpoint
 from smc.adapted_prior import adapted, gaussian_coefficients
-from smc.coverage import CoverageState
+from smc.coverage import MAX_SAMPLE_GAP, CoverageState
 from smc.messages import MissionStatus, TargetBeliefs, TrajectoryCommand, VehicleState
 from smc.mission import make_planner
-from smc.prediction import predict
-from smc.report_order import ReportOrder
+from smc.runtime import checkpoint
 from smc.runtime.bus import key_id
 from smc.runtime.service import Context, Service
-from smc.vehicles import VehicleState as PlanState
+from smc.vehicles import TeamState
+from smc_services.coordinator.prediction import predict
+from smc_services.coordinator.report_order import ReportOrder
 
-MAX_SAMPLE_GAP = 0.5  # s: a longer silence is not counted as coverage where it was last seen
 COMMAND_RATE = 10.0  # Hz of the samples in a trajectory command
 
 
@@ -199,7 +198,7 @@ class Coordinator(Service):
         tol = self.ctx.mission.limits.v_max  # one second of flight off its command at most
         now_states = [predict(s, self.sent.get(i), now, tol) for i, s in zip(ids, sts,
                                                                              strict=True)]
-        state = PlanState(*(np.array(c) for c in zip(*now_states, strict=True)))
+        state = TeamState(*(np.array(c) for c in zip(*now_states, strict=True)))
         z = [self._layer(i) for i in ids]
         z_now = np.array([s.z for s in sts])
         plan = self.planner.plan(state, self._coverage_now(), z, t0=now, ids=ids, z0=z_now)

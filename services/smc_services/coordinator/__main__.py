@@ -1,12 +1,15 @@
-"""Entry point: `smc-coordinator --scenario FILE --zenoh CONFIG [--id N] [--mission NAME]`."""
+"""Entry point: `smc-coordinator --scenario FILE --zenoh CONFIG [--id N] [--mission NAME]`
+(also `python -m smc_services.coordinator`):
+the coordinator service as its own process over Zenoh."""
 
 import sys
 
-from smc.runtime.node import main as _main
+from smc.launch import node
+from smc_services.coordinator import Coordinator
 
 
 def main(argv=None) -> int:
-    return _main("coordinator", argv)
+    return node.main(Coordinator, argv)
 
 
 if __name__ == "__main__":

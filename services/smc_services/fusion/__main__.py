@@ -1,12 +1,14 @@
-"""Entry point: `smc-fusion --scenario FILE --zenoh CONFIG [--id N] [--mission NAME]`."""
+"""Entry point: `smc-fusion --scenario FILE --zenoh CONFIG [--id N] [--mission NAME]`
+(also `python -m smc_services.fusion`): the fusion service as its own process over Zenoh."""
 
 import sys
 
-from smc.runtime.node import main as _main
+from smc.launch import node
+from smc_services.fusion import Fusion
 
 
 def main(argv=None) -> int:
-    return _main("fusion", argv)
+    return node.main(Fusion, argv)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ In the in-process simulator the same service writes to a `MemorySink` instead.
 from __future__ import annotations
 
 from smc.runtime.service import Context, Service
-from smc_services.recorder.sinks import McapSink, MemorySink
+from smc_services.recorder.mcap_log import McapSink
 
 __all__ = ["McapSink", "MemorySink", "Recorder"]
 
@@ -65,3 +65,23 @@ class Recorder(Service):
     def stop(self) -> None:
         self._write_early()  # a mission that never started keeps what it heard
         self.sink.close()
+
+
+class MemorySink:
+    """Keeps (mission time, key, message) in a list."""
+
+    def __init__(self) -> None:
+        self.messages: list[tuple[float, str, object]] = []
+        self.alive: list[tuple[float, str, bool]] = []
+
+    def write(self, t: float, key: str, msg) -> None:
+        self.messages.append((t, key, msg))
+
+    def write_alive(self, t: float, key: str, alive: bool) -> None:
+        self.alive.append((t, key, alive))
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass

@@ -26,10 +26,10 @@ from collections import deque
 
 import numpy as np
 
-from smc import autopilot as ap
-from smc import checkpoint
 from smc.messages import TrajectoryCommand, TruePose, VehicleState
+from smc.runtime import checkpoint
 from smc.runtime.service import Context, Service
+from smc_services.vehicle_sim import autopilot as ap
 
 CHECKPOINT_PERIOD = 1.0  # s of mission time between checkpoints (with a state folder)
 
@@ -68,7 +68,6 @@ class VehicleSim(Service):
         self.last_rx: float | None = None
         self.last_issued = -1.0
         self.rejected = 0
-        self._last_heading = h
         self._empty = np.zeros(2)
         self._truth_key, self._state_key = ctx.keys.truth(i), ctx.keys.state(i)
         self._saved_t = -math.inf

@@ -1,12 +1,15 @@
-"""Entry point: `smc-vehicle-sim --scenario FILE --zenoh CONFIG [--id N] [--mission NAME]`."""
+"""Entry point: `smc-vehicle-sim --scenario FILE --zenoh CONFIG [--id N] [--mission NAME]`
+(also `python -m smc_services.vehicle_sim`):
+the vehicle-sim service as its own process over Zenoh."""
 
 import sys
 
-from smc.runtime.node import main as _main
+from smc.launch import node
+from smc_services.vehicle_sim import VehicleSim
 
 
 def main(argv=None) -> int:
-    return _main("vehicle-sim", argv)
+    return node.main(VehicleSim, argv)
 
 
 if __name__ == "__main__":

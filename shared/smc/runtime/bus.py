@@ -1,5 +1,5 @@
-"""The interfaces services are written against: `Bus` (typed publish/subscribe and
-liveliness) and `Clock` (mission time and timers), plus key-expression matching.
+"""The interfaces services are written against: `Bus` (typed publish/subscribe, queries and
+liveliness) and `Clock` (mission time and timers), plus the mission's key expressions.
 
 A service never sees bytes or Zenoh: it publishes Structs and its handlers receive decoded,
 validated Structs; a message that fails validation is counted and dropped by the bus.
@@ -16,6 +16,7 @@ from smc.messages import Codec
 
 Handler = Callable[[str, Any], None]  # (key, message)
 AliveHandler = Callable[[str, bool], None]  # (key, alive)
+Answer = Callable[[str], Any]  # (key asked) -> the message to reply with, or None: no reply
 
 
 class Bus(ABC):
@@ -30,6 +31,16 @@ class Bus(ABC):
     @abstractmethod
     def subscribe(self, keyexpr: str, kind: type, handler: Handler) -> None:
         """Call handler(key, msg) for every valid message of `kind` on keys matching keyexpr."""
+
+    @abstractmethod
+    def declare_queryable(self, key: str, answer: Answer) -> None:
+        """Answer queries on `key` with the message answer(key) returns (none while it
+        returns None): how a late joiner asks the station for the mission start."""
+
+    @abstractmethod
+    def query(self, keyexpr: str, kind: type, handler: Handler, timeout: float = 2.0) -> None:
+        """Ask every queryable matching keyexpr; handler(key, msg) for each valid reply of
+        `kind`, on the service's loop like every other event."""
 
     @abstractmethod
     def declare_alive(self, key: str) -> None:

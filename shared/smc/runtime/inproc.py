@@ -18,7 +18,7 @@ from collections.abc import Callable
 import numpy as np
 
 from smc.messages import Codec
-from smc.runtime.bus import AliveHandler, Bus, Clock, Handler, Timer, key_matches
+from smc.runtime.bus import AliveHandler, Answer, Bus, Clock, Handler, Timer, key_matches
 
 
 class Simulation:
@@ -38,6 +38,7 @@ class Simulation:
         self._route_cache: dict[str, list] = {}
         self._alive: dict[str, InProcBus] = {}
         self._watchers: list[tuple[str, AliveHandler, InProcBus]] = []
+        self._queryables: list[tuple[str, Answer, InProcBus]] = []
         self.delivered = 0
         self.dropped = 0
 
@@ -95,6 +96,23 @@ class Simulation:
             self.delivered += 1
             handler(key, msg)
 
+    def _query(self, keyexpr: str, kind: type, handler: Handler, asker: InProcBus) -> None:
+        """Each matching queryable answers after one network delay, its reply arrives after
+        another (no loss: a query and its reply are retried by the transport)."""
+        for key, answer, bus in list(self._queryables):
+            if key_matches(keyexpr, key) and bus is not asker:
+                self.schedule(self.t + self.delay, self._answer, bus, key, answer, kind,
+                              handler, asker)
+
+    def _answer(self, bus: InProcBus, key: str, answer: Answer, kind, handler,
+                asker: InProcBus) -> None:
+        if bus.closed:
+            return
+        msg = answer(key)
+        if msg is not None:
+            self.schedule(self.t + self.delay, self._deliver, asker, key,
+                          bus.codec.encode(msg), kind, handler)
+
     def _subscribe(self, entry) -> None:
         self._subs.append(entry)
         self._route_cache.clear()
@@ -116,6 +134,7 @@ class Simulation:
         self._subs = [s for s in self._subs if s[3] is not bus]
         self._route_cache.clear()
         self._watchers = [w for w in self._watchers if w[2] is not bus]
+        self._queryables = [q for q in self._queryables if q[2] is not bus]
         for key in [k for k, b in self._alive.items() if b is bus]:
             self._set_alive(key, bus, False)
 
@@ -138,6 +157,13 @@ class InProcBus(Bus):
 
     def subscribe(self, keyexpr: str, kind: type, handler: Handler) -> None:
         self.sim._subscribe((keyexpr, kind, handler, self))
+
+    def declare_queryable(self, key: str, answer: Answer) -> None:
+        self.sim._queryables.append((key, answer, self))
+
+    def query(self, keyexpr: str, kind: type, handler: Handler, timeout: float = 2.0) -> None:
+        if not self.closed:
+            self.sim._query(keyexpr, kind, handler, self)
 
     def declare_alive(self, key: str) -> None:
         self.sim._set_alive(key, self, True)

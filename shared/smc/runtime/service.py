@@ -16,9 +16,9 @@ from typing import ClassVar
 
 import numpy as np
 
-from smc.checkpoint import Checkpoints, Restored
 from smc.mission import Mission
 from smc.runtime.bus import Bus, Clock, Keys
+from smc.runtime.checkpoint import Checkpoints, Restored
 
 
 @dataclass

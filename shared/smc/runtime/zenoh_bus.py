@@ -1,7 +1,7 @@
-"""The Zenoh transport: the only module (with the node runner, router and launcher that
-open sessions) that imports zenoh. A `ZenohBus` over one session, an `EventLoop` that runs
-all of a service's events on one thread (Zenoh callbacks only enqueue), and a `WallClock`
-sped up by a factor shared by every service of the mission.
+"""The Zenoh adapter: the only module that imports zenoh (import-linter checks it). Config
+files, sessions, a `ZenohBus` over one session, an `EventLoop` that runs all of a service's
+events on one thread (Zenoh callbacks only enqueue), and a `WallClock` sped up by a factor
+shared by every service of the mission.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from pathlib import Path
 import zenoh
 
 from smc.messages import ENCODING, Codec
-from smc.runtime.bus import AliveHandler, Bus, Clock, Handler, Timer
+from smc.runtime.bus import AliveHandler, Answer, Bus, Clock, Handler, Timer
 
 log = logging.getLogger(__name__)
 
@@ -202,6 +202,30 @@ class ZenohBus(Bus):
         msg = self.codec.decode(data, kind, where=key)
         if msg is not None:
             handler(key, msg)
+
+    def declare_queryable(self, key: str, answer: Answer) -> None:
+        post, encoding = self.loop.post, zenoh.Encoding(ENCODING)
+
+        def reply(query: zenoh.Query) -> None:  # on the loop; the query lives until then
+            msg = answer(str(query.key_expr))
+            if msg is not None:
+                query.reply(key, self.codec.encode(msg), encoding=encoding)
+            query.drop()
+
+        self._declared.append(self.session.declare_queryable(key, lambda q: post(reply, q)))
+
+    def query(self, keyexpr: str, kind: type, handler: Handler, timeout: float = 2.0) -> None:
+        post, deliver = self.loop.post, self._deliver
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            try:
+                ok = reply.ok
+                key, data = str(ok.key_expr), ok.payload.to_bytes()
+            except Exception:  # an error reply, or none
+                return
+            post(deliver, key, data, kind, handler)
+
+        self.session.get(keyexpr, on_reply, timeout=timeout)
 
     def declare_alive(self, key: str) -> None:
         self._declared.append(self.session.liveliness().declare_token(key))

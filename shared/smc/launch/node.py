@@ -18,15 +18,15 @@ import logging
 import signal
 import sys
 import threading
-import time
 
 from smc import scenario as scenarios
-from smc.checkpoint import Checkpoints
-from smc.messages import Codec, MissionStart
+from smc.messages import MissionStart
 from smc.mission import Mission
+from smc.runtime import zenoh_bus as zb
 from smc.runtime.bus import Keys
-from smc.runtime.security import user_of as process_name
-from smc.runtime.service import Context
+from smc.runtime.checkpoint import Checkpoints
+from smc.runtime.roles import process_name
+from smc.runtime.service import Context, Service
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -39,25 +39,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "is restarted during the same mission (e.g. /var/lib/smc/state)")
 
 
-def main(role: str, argv: list[str] | None = None) -> int:
-    """Entry point of a service's own console script."""
-    p = argparse.ArgumentParser(prog=f"smc-{role}", description=f"the {role} service")
+def main(service: type[Service], argv: list[str] | None = None) -> int:
+    """Entry point of a service's own console script (`python -m smc_services.NAME`)."""
+    p = argparse.ArgumentParser(prog=f"smc-{service.role}",
+                                description=f"the {service.role} service")
     add_arguments(p)
-    return run(role, p.parse_args(argv))
+    return run(service, p.parse_args(argv))
 
 
-def run(role: str, args) -> int:
-    from smc_services import registry
-
-    from smc.runtime import zenoh_bus as zb
-
+def run(service_class: type[Service], args) -> int:
+    """Run one service over Zenoh until SIGTERM/SIGINT; exit codes 0 (stopped), 2 (bad
+    scenario, config or option), 3 (no Zenoh session)."""
+    role = service_class.role
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format=f"%(asctime)s {role}[{args.id}] %(levelname)s %(message)s")
     log = logging.getLogger(f"smc.{role}.{args.id}")
-    services = registry()
-    if role not in services:
-        log.error("unknown service %r; expected one of %s", role, ", ".join(services))
-        return 2
     try:
         mission = Mission.from_scenario(scenarios.load(args.scenario))
         keys = Keys(args.mission)
@@ -96,7 +92,7 @@ def run(role: str, args) -> int:
             state = Checkpoints(args.state, process_name(role, args.id), role, args.mission,
                                 log=log)
         try:
-            service = services[role](Context(bus, clock, keys, mission, ident=args.id,
+            service = service_class(Context(bus, clock, keys, mission, ident=args.id,
                                              options=options, log=log, state=state))
         except ValueError as e:
             log.error("%s", e)
@@ -116,7 +112,7 @@ def run(role: str, args) -> int:
 
         bus.subscribe(keys.start(), MissionStart, on_start)
         bus.declare_alive(keys.alive(role, args.id))
-        _query_start(session, keys, loop, on_start)
+        bus.query(keys.start(), MissionStart, on_start)  # a late joiner asks the station
         log.info("ready: %s %d on mission %s", role, args.id, args.mission)
         # Everything loaded so far (numpy, numba, scipy: ~10^5 objects) lives as long as the
         # process: freeze it out of the cyclic GC, whose full passes over it stalled a
@@ -134,23 +130,3 @@ def run(role: str, args) -> int:
 
 
 SHUTDOWN_TIMEOUT = 8.0  # s: a clean stop takes milliseconds; past this, say so and exit
-
-
-def _query_start(session, keys: Keys, loop, on_start) -> None:
-    """A late joiner asks the launcher's queryable for the mission start."""
-    codec = Codec()
-
-    def on_reply(reply) -> None:
-        try:
-            data = reply.ok.payload.to_bytes()
-        except Exception:
-            return
-        ms = codec.decode(data, MissionStart)
-        if ms is not None:
-            loop.post(on_start, keys.start(), ms)
-
-    try:
-        session.get(keys.start(), on_reply, timeout=2.0)
-    except Exception:
-        pass
-    time.sleep(0)  # replies arrive on Zenoh's threads

@@ -1,5 +1,5 @@
 """A Zenoh router as a plain Python process (no zenohd binary exists for these machines):
-`python -m smc.runtime.router --config ROUTER.json5` or `--listen tcp/127.0.0.1:7447`."""
+`python -m smc.launch.router --config ROUTER.json5` or `--listen tcp/127.0.0.1:7447`."""
 
 from __future__ import annotations
 

@@ -28,9 +28,9 @@ from smc import scenario as scenarios
 SETTINGS = ("perfect", "nominal", "radius", "foliage")
 # Network faults on the nominal setting (in-process transport; not in the default table).
 FAULTS = {"loss10": {"loss": 0.1}, "loss30": {"loss": 0.3}, "jitter1s": {"jitter": 1.0}}
-STRATEGIES = ("smc", "lawnmower", "random")
+STRATEGIES = scenarios.STRATEGIES
 HEADER = ["setting", "strategy", "vehicles", "seed", "time_all_confirmed", "found_all",
-          "false_confirmations"]
+          "false_confirmations", "phi_end"]
 FOLIAGE = [  # about 30 % of the 200 ft x 200 ft region
     [(10.0, 120.0), (80.0, 120.0), (80.0, 190.0), (10.0, 190.0)],
     [(120.0, 20.0), (190.0, 20.0), (190.0, 90.0), (120.0, 90.0)],
@@ -72,10 +72,10 @@ class Job:
 
 def run_job(job: Job) -> dict:
     """One mission, scored (smc.evaluation)."""
+    from smc.app.simulated import build
     from smc.evaluation import score
     from smc.messages import TargetBeliefs
     from smc.mission import Mission
-    from smc.runtime.simulated import build
     from smc.targets import ground_truth
 
     sc = setting_scenario(scenarios.load(job.scenario), job.setting, job.seed, job.strategy)
@@ -96,8 +96,8 @@ def final_phi(messages, m) -> float:
     """phi (eq. 2) at the end, of the true poses flown, against the initial prior: the
     coverage actually achieved, comparable across settings (the coordinator's own phi is
     of what it heard, against a prior adapted to its beliefs)."""
+    from smc.app.export import collect, coverage_samples
     from smc.coverage import CoverageState
-    from smc.export import collect, coverage_samples
 
     cov = CoverageState(m.basis, m.region, m.mu)
     s = coverage_samples(collect(messages)[0])
@@ -120,14 +120,10 @@ def run_all(jobs: list[Job], workers: int | None = None, progress: bool = True) 
 
 def write_csv(path: Path, rows: Iterable[dict]) -> None:
     with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=HEADER, extrasaction="ignore")  # the asked header
+        w = csv.DictWriter(f, fieldnames=HEADER, extrasaction="raise")
         w.writeheader()
         w.writerows(rows)
 
-
-def read_csv(path: Path) -> list[dict]:
-    with open(path) as f:
-        return list(csv.DictReader(f))
 
 
 def summary(rows: list[dict], t_f: float = 600.0) -> list[dict]:
@@ -212,9 +208,9 @@ COVERAGE_SCENARIOS = ("uniform", "bimodal", "nonconvex")
 def coverage_job(args: tuple) -> dict:
     """phi(t) of one coverage mission (services on the in-process bus), from the actual
     trajectories, and its log-log decay slope over [T_f/10, T_f]."""
-    from smc.export import collect, metric
+    from smc.app.export import collect, metric
+    from smc.app.simulated import build
     from smc.mission import Mission
-    from smc.runtime.simulated import build
 
     name, strategy, vehicles, duration, seed = args
     sc = scenarios.load(name)

@@ -5,8 +5,8 @@ scouting off) and every service as its own client process; the launcher waits un
 liveliness token is up, announces the mission start (the shared, sped-up clock), shows
 progress, stops everything cleanly at the end or on Ctrl-C, and fails naming the service
 if one dies. Logs go to DIR/logs; the record to DIR/mission.mcap, then the same files as
-`smc sim` (plus commands.csv and tracking.png) are exported from it. In a `Mission`
-(checkpoints=True, the default) services checkpoint into DIR/state and `Mission.restart`
+`smc sim` (plus commands.csv and tracking.png) are exported from it. In a `ProcessMission`
+(checkpoints=True, the default) services checkpoint into DIR/state and `ProcessMission.restart`
 respawns a killed one, which rejoins the running mission and restores its checkpoint (a
 restarted recorder writes DIR/mission.1.mcap, ...); `run` (smc run) writes none.
 """
@@ -23,16 +23,16 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from smc import records
 from smc import scenario as scenarios
-from smc.messages import Codec, MissionStart, MissionStatus
+from smc.launch.station import ZenohStation
+from smc.messages import MissionStatus
+from smc.runtime import roles
 from smc.runtime import zenoh_bus as zb
 from smc.runtime.bus import Keys
-from smc.runtime.security import user_of as process_name
+from smc.runtime.roles import process_name
 
 STOP_TIMEOUT = 10.0  # s for a service to exit after SIGTERM before SIGKILL
 READY_TIMEOUT = 90.0  # s for every service to come alive
-START_LEAD = 0.5  # s between the announcement and mission time 0
 
 
 class LaunchError(RuntimeError):
@@ -81,9 +81,7 @@ class Launch:
         return self.out / "state"
 
     def expected(self) -> list[tuple[str, int]]:
-        ids = range(self.n_vehicles)
-        return ([("recorder", 0), ("fusion", 0), ("coordinator", 0)]
-                + [("atr-sensor", i) for i in ids] + [("vehicle-sim", i) for i in ids])
+        return roles.services(self.n_vehicles)
 
     # -- processes ---------------------------------------------------------------------------
     def spawn(self, name: str, argv: list[str], role: str = "", ident: int = 0,
@@ -103,14 +101,12 @@ class Launch:
 
     def spawn_service(self, role: str, ident: int) -> Proc:
         name = process_name(role, ident)
-        argv = ["-m", "smc.cli", "service", role, "--scenario", str(self.scenario_path),
+        argv = ["-m", roles.role(role).module, "--scenario", str(self.scenario_path),
                 "--zenoh", str(self.client_config_for(name)), "--id", str(ident),
                 "--mission", self.mission]
         if self.checkpoints:
             argv += ["--state", str(self.state_dir)]
-        if role == "recorder":
-            for old in records.log_segments(self.mcap):  # an earlier mission's log here
-                old.unlink()  # goes, as it always did (a restart, below, adds a segment)
+        if role == "recorder":  # a restart (respawn) adds a segment to this log
             argv += ["--log", str(self.mcap)]
         return self.spawn(name, argv, role, ident)
 
@@ -156,7 +152,8 @@ class Launch:
                 p.popen.wait()
 
     def stop_all(self) -> None:
-        order = [n for n in self.procs if self.procs[n].role in ("vehicle-sim", "atr-sensor")]
+        order = [n for n, p in self.procs.items()
+                 if p.role in roles.BY_NAME and roles.role(p.role).per_vehicle]
         order += [n for n in ("coordinator", "fusion") if n in self.procs]
         self.stop(order)
         self.stop(["recorder"])  # last, so it records everything the others said
@@ -181,77 +178,7 @@ def wait_port(port: int, proc: Proc, timeout: float = 15.0) -> None:
     raise LaunchError(f"the Zenoh router did not listen on port {port} within {timeout} s")
 
 
-class Station:
-    """The ground-station side of a mission over Zenoh: watches liveliness and status,
-    announces the mission start and answers late joiners' queries for it. Used by the
-    launcher (`smc run`) and, in a deployment, by `smc start`."""
-
-    def __init__(self, zenoh_config, mission: str):
-        self.keys = Keys(mission)
-        self.mission = mission
-        self.codec = Codec()
-        self.session = zb.open_session(zenoh_config)
-        self.alive: set[str] = set()
-        self.status: list[MissionStatus] = []
-        self.wall_start: float | None = None
-        self.speed = 1.0
-        self._lock = threading.Lock()
-        self._start_msg: bytes | None = None
-        keys, s = self.keys, self.session
-        self._decl = [
-            s.liveliness().declare_subscriber(keys.alive_all(), self._on_alive, history=True),
-            s.declare_subscriber(keys.status(), self._on_status),
-            s.declare_queryable(keys.start(), self._on_query),
-        ]
-
-    def missing(self, want: set[str]) -> set[str]:
-        with self._lock:
-            return want - self.alive
-
-    def start_mission(self, speed: float, duration: float) -> None:
-        """Announce mission time 0, START_LEAD seconds from now, to every service."""
-        self.speed = speed
-        self.wall_start = time.time() + START_LEAD
-        msg = MissionStart(mission=self.mission, wall_start=self.wall_start, speed=speed,
-                           duration=duration)
-        self._start_msg = self.codec.encode(msg)
-        self.session.put(self.keys.start(), self._start_msg,
-                         encoding=zb.zenoh.Encoding(zb.ENCODING))
-
-    def mission_time(self) -> float:
-        if self.wall_start is None:
-            return 0.0
-        return max(0.0, (time.time() - self.wall_start) * self.speed)
-
-    def close(self) -> None:
-        for d in self._decl:
-            try:
-                d.undeclare()
-            except Exception:
-                pass
-        self._decl.clear()
-        self.session.close()
-
-    def _on_alive(self, sample) -> None:
-        key = str(sample.key_expr)
-        with self._lock:
-            if sample.kind == zb.zenoh.SampleKind.PUT:
-                self.alive.add(key)
-            else:
-                self.alive.discard(key)
-
-    def _on_status(self, sample) -> None:
-        msg = self.codec.decode(sample.payload.to_bytes(), MissionStatus)
-        if msg is not None:
-            self.status.append(msg)
-
-    def _on_query(self, query) -> None:
-        if self._start_msg is not None:
-            query.reply(self.keys.start(), self._start_msg,
-                        encoding=zb.zenoh.Encoding(zb.ENCODING))
-
-
-class Mission:
+class ProcessMission:
     """One mission's processes over Zenoh, step by step (tests drive it the same way):
     router, station session, services, wait until alive, start, fly, stop. A `with`
     block stops every process it started, also when something fails."""
@@ -261,7 +188,7 @@ class Mission:
                  mission: str = "default", env: dict | None = None,
                  strategy: str | None = None, secure: bool = False, checkpoints: bool = True):
         out.mkdir(parents=True, exist_ok=True)
-        eff = effective(sc, vehicles=vehicles, seed=seed, strategy=strategy)
+        eff = scenarios.effective(sc, vehicles=vehicles, seed=seed, strategy=strategy)
         scenario_path = out / "scenario.toml"
         scenario_path.write_bytes(scenarios.dumps(eff))
         self.scenario = eff
@@ -273,7 +200,7 @@ class Mission:
         self.keys = Keys(mission)
         self.security = None  # secure: the run's certificates and credentials (security.py)
         if secure:
-            from smc.runtime import security
+            from smc.launch import security
 
             # TLS, a user and password per process, access control on the router; all
             # secrets under out/secure (mode 0600), none in a log or on a command line.
@@ -294,9 +221,9 @@ class Mission:
                                                         zb.router_config(self.endpoint))
             self.launch.client_config = zb.write_config(out / "zenoh-client.json5",
                                                         zb.client_config(self.endpoint))
-        self.station: Station | None = None
+        self.station: ZenohStation | None = None
 
-    def __enter__(self) -> Mission:
+    def __enter__(self) -> ProcessMission:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -311,12 +238,13 @@ class Mission:
         return self.station.status
 
     def start_router(self) -> None:
-        router = self.launch.spawn("router", ["-m", "smc.runtime.router", "--config",
+        router = self.launch.spawn("router", ["-m", "smc.launch.router", "--config",
                                               str(self.launch.router_config)])
         wait_port(int(self.endpoint.rsplit(":", 1)[1]), router)
 
     def open_session(self) -> None:
-        self.station = Station(zb.load_config(self.launch.client_config), self.launch.mission)
+        self.station = ZenohStation(zb.load_config(self.launch.client_config),
+                                   self.launch.mission)
 
     def start_services(self) -> None:
         for role, ident in self.launch.expected():
@@ -420,10 +348,10 @@ def run(sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None, speed
     the router's access control, with certificates made for this run (security.py).
     No checkpoints: a dead service ends this run, so they would never be read, and each
     costs a file replace (~0.25 ms here, ten per mission second with 4 vehicles: at x50 the
-    services fell behind). Mission (tests) and deployments (deploy/smc.env) keep them.
+    services fell behind). ProcessMission (tests) and deployments (deploy/smc.env) keep them.
     """
     stop_event = stop_event or threading.Event()
-    with Mission(sc, out, vehicles=vehicles, speed=speed, duration=duration, seed=seed,
+    with ProcessMission(sc, out, vehicles=vehicles, speed=speed, duration=duration, seed=seed,
                  mission=mission, strategy=strategy, secure=secure, checkpoints=False) as m:
         if m.bring_up(stop_event=stop_event):
             m.start_mission()
@@ -437,19 +365,3 @@ def _check(launch: Launch) -> None:
         p = dead[0]
         raise LaunchError(f"service {p.name} exited unexpectedly (code {p.popen.returncode}); "
                           f"see {p.log}")
-
-
-def effective(sc: scenarios.Scenario, *, vehicles: int | None = None,
-              seed: int | None = None, strategy: str | None = None) -> scenarios.Scenario:
-    """The scenario with command-line overrides applied: what every process reads."""
-    import msgspec
-
-    rep = msgspec.structs.replace
-    v, m, c = sc.vehicles, sc.mission, sc.coordinator
-    if vehicles is not None:
-        v = rep(v, count=vehicles, start=v.start[:vehicles])
-    if seed is not None:
-        m = rep(m, seed=seed)
-    if strategy is not None:
-        c = rep(c, strategy=strategy)
-    return rep(sc, vehicles=v, mission=m, coordinator=c)

@@ -14,13 +14,10 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-import msgspec
 import numpy as np
 
-from smc import plots, records
-from smc import scenario as scenarios
-from smc.coverage import CoverageState
-from smc.messages import Message as MessageUnion
+from smc.app import plots, records
+from smc.coverage import MAX_SAMPLE_GAP, CoverageState
 from smc.messages import (
     MissionStatus,
     TargetBeliefs,
@@ -30,8 +27,7 @@ from smc.messages import (
 )
 from smc.mission import Mission
 from smc.targets import ground_truth
-
-MAX_SAMPLE_GAP = 0.5  # s, as the coordinator: a longer gap is not coverage
+from smc_services.recorder.mcap_log import read_log
 
 log = logging.getLogger(__name__)
 
@@ -177,8 +173,8 @@ def write_outputs(messages, mission: Mission, out: Path, title: str = "") -> dic
     out.mkdir(parents=True, exist_ok=True)
     tracks, commands, status = collect(messages)
     cmd = commanded(tracks, commands, mission.scenario.vehicle_sim.latency)
-    _write_tracks(out / "trajectory.csv", tracks)
-    _write_tracks(out / "commands.csv", cmd)
+    records.write_tracks(out / "trajectory.csv", tracks.by_vehicle)
+    records.write_tracks(out / "commands.csv", cmd.by_vehicle)
     t, phi = metric(tracks, mission)
     records.write_metric(out / "metric.csv", t, phi)
     records.write_prior(out / "prior.npz", mission.grid, mission.density)
@@ -228,104 +224,6 @@ def tracking_error(actual: Tracks, cmd: Tracks) -> dict[int, np.ndarray]:
         err[v] = np.column_stack([c[ok, 0], np.hypot(aa[:, 1] - c[ok, 1], aa[:, 2] - c[ok, 2])])
     return err
 
-
-def _write_tracks(path: Path, tracks: Tracks) -> None:
-    """trajectory.csv layout: one row per vehicle per sample, sorted by time then vehicle."""
-    rows = [np.column_stack([a[:, 0], np.full(len(a), v), a[:, 1:]])
-            for v, a in tracks.by_vehicle.items()]
-    table = np.concatenate(rows) if rows else np.zeros((0, 8))
-    table = table[np.lexsort((table[:, 1], table[:, 0]))]
-    fmt = ["%.3f", "%d"] + ["%.6g"] * 6
-    np.savetxt(path, table, fmt=fmt, delimiter=",", header=records.TRAJECTORY_HEADER,
-               comments="")
-
-
-# -- MCAP --------------------------------------------------------------------------------
-def read_log(path) -> tuple[scenarios.Scenario, list[tuple[float, str, object]]]:
-    """The scenario and every message of a mission's log: all its segments in order
-    (LOG.mcap, LOG.1.mcap, ...: a recorder restarted during the mission writes a new one),
-    each possibly cut short by a kill. `path` is LOG.mcap or a folder holding
-    mission.mcap. A segment of another mission (another name or scenario) is left out,
-    with a warning."""
-    p = Path(path)
-    if p.is_dir():
-        p = p / "mission.mcap"
-    segments = records.log_segments(p)
-    if not segments:
-        raise FileNotFoundError(f"{p}: no such mission log")
-    first = _read_segment(segments[0])
-    messages = list(first.messages)
-    for seg in segments[1:]:
-        try:
-            more = _read_segment(seg)
-        except scenarios.ScenarioError as e:
-            log.warning("%s left out: %s", seg, e)
-            continue
-        if (more.scenario_text, more.mission) != (first.scenario_text, first.mission):
-            log.warning("%s left out: a segment of another mission than %s", seg,
-                        segments[0])
-            continue
-        messages.extend(more.messages)
-    return first.scenario(), messages
-
-
-def read_mcap(path) -> tuple[scenarios.Scenario, list[tuple[float, str, object]]]:
-    """The scenario and every message of one MCAP file (one segment), also of one cut
-    short by a kill.
-
-    One streaming pass over the records (chunks are opened as they come), so everything
-    before a truncation is kept.
-    """
-    seg = _read_segment(path)
-    return seg.scenario(), seg.messages
-
-
-@dataclass
-class _Segment:
-    path: Path
-    scenario_text: bytes
-    mission: str | None
-    messages: list[tuple[float, str, object]]
-
-    def scenario(self) -> scenarios.Scenario:
-        return scenarios.loads(self.scenario_text, source=f"{self.path}:scenario.toml")
-
-
-def _read_segment(path) -> _Segment:
-    from mcap.exceptions import McapError
-    from mcap.records import Attachment, Channel, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
-
-    decoder = msgspec.json.Decoder(MessageUnion)
-    schemas: dict[int, str] = {}
-    channels: dict[int, tuple[str, str]] = {}  # id -> (topic, schema name)
-    messages: list[tuple[float, str, object]] = []
-    scenario_text = None
-    mission = None
-    with open(path, "rb") as f:
-        try:
-            for rec in StreamReader(f, skip_magic=False).records:
-                if isinstance(rec, Message):
-                    topic, schema = channels.get(rec.channel_id, ("", ""))
-                    if not schema.startswith("smc.") or schema == "smc.AliveEvent":
-                        continue
-                    try:
-                        messages.append((rec.log_time / 1e9, topic, decoder.decode(rec.data)))
-                    except (msgspec.ValidationError, msgspec.DecodeError):
-                        continue
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
-                elif isinstance(rec, Schema):
-                    schemas[rec.id] = rec.name
-                elif isinstance(rec, Attachment) and rec.name == "scenario.toml":
-                    scenario_text = rec.data
-                elif isinstance(rec, Metadata) and rec.name == "mission":
-                    mission = rec.metadata.get("mission")
-        except (McapError, EOFError, ValueError, OSError):
-            pass  # a log cut short by a kill: keep every complete record before it
-    if scenario_text is None:
-        raise scenarios.ScenarioError(f"{path}: no scenario.toml attachment in this log")
-    return _Segment(Path(path), bytes(scenario_text), mission, messages)
 
 
 def export_mcap(path, out: Path) -> dict:

@@ -1,24 +1,16 @@
-"""Scenario files (TOML): the schema, its validation, and loading by path or by name.
-
-Every field has the paper's nominal value as its default (sec. IV, TEST INPUT DATA), so a
-scenario file only says what differs. A wrong file fails with a `ScenarioError` naming the
-file, the field and what was expected; unknown fields are errors, not silently ignored.
-"""
+"""The sections of a scenario file, one msgspec Struct each, with the paper's nominal values
+as defaults (sec. IV, TEST INPUT DATA) and the checks that need only the section itself."""
 
 from __future__ import annotations
 
 import math
-from importlib import resources
-from pathlib import Path
-from typing import Literal
+from typing import Literal, get_args
 
 import msgspec
 
+Strategy = Literal["smc", "lawnmower", "random"]  # how the coordinator steers the vehicles
+STRATEGIES: tuple[str, ...] = get_args(Strategy)
 Pair = tuple[float, float]
-
-
-class ScenarioError(ValueError):
-    """A scenario file that cannot be used; the message names file, field and expectation."""
 
 
 def _range(name: str, pair: Pair, *, allow_equal: bool = False) -> None:
@@ -317,7 +309,7 @@ class SearchSpec(_Spec):
 
 
 class CoordinatorSpec(_Spec):
-    strategy: Literal["smc", "lawnmower", "random"] = "smc"  # how the vehicles are steered
+    strategy: Strategy = "smc"  # how the vehicles are steered
     stale_timeout: float = 2.0  # drop a vehicle from planning after this long silent [s]
     reorder_window: float = 1.5  # state reports wait this long to be counted in order [s]
 
@@ -388,96 +380,3 @@ class NetworkSpec(_Spec):
             raise ValueError("delay, jitter: expected seconds in [0, 60)")
         if not 0 <= self.loss < 1:
             raise ValueError(f"loss: expected a probability in [0, 1), got {self.loss}")
-
-
-class Scenario(_Spec):
-    """A whole mission: what `smc sim` and `smc run` fly."""
-
-    name: str
-    description: str = ""
-    region: RegionSpec = msgspec.field(default_factory=RegionSpec)
-    prior: PriorSpec = msgspec.field(default_factory=PriorSpec)
-    coverage: CoverageSpec = msgspec.field(default_factory=CoverageSpec)
-    vehicles: VehiclesSpec = msgspec.field(default_factory=VehiclesSpec)
-    mission: MissionSpec = msgspec.field(default_factory=MissionSpec)
-    vehicle_sim: VehicleSimSpec = msgspec.field(default_factory=VehicleSimSpec)
-    sensor: SensorSpec = msgspec.field(default_factory=SensorSpec)
-    coordinator: CoordinatorSpec = msgspec.field(default_factory=CoordinatorSpec)
-    network: NetworkSpec = msgspec.field(default_factory=NetworkSpec)
-    safety: SafetySpec = msgspec.field(default_factory=SafetySpec)
-    targets: TargetsSpec = msgspec.field(default_factory=TargetsSpec)
-    fusion: FusionSpec = msgspec.field(default_factory=FusionSpec)
-    search: SearchSpec = msgspec.field(default_factory=SearchSpec)
-    source: str = ""  # the file it came from (set by the loader, not by the file)
-
-
-def shipped() -> list[str]:
-    """Names of the scenarios that ship with the package."""
-    root = resources.files("smc") / "scenarios"
-    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
-
-
-def resolve(name_or_path: str) -> Path:
-    """A path to an existing file, or the name of a shipped scenario."""
-    p = Path(name_or_path)
-    if p.is_file():
-        return p
-    shipped_path = Path(str(resources.files("smc") / "scenarios" / f"{name_or_path}.toml"))
-    if shipped_path.is_file():
-        return shipped_path
-    raise ScenarioError(
-        f"{name_or_path}: no such scenario file, nor a shipped scenario "
-        f"(shipped: {', '.join(shipped())})"
-    )
-
-
-def load(name_or_path: str) -> Scenario:
-    """Read and validate a scenario file; raise ScenarioError naming file and field."""
-    path = resolve(name_or_path)
-    try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise ScenarioError(f"{path}: cannot read: {e.strerror}") from None
-    return loads(data, source=str(path))
-
-
-def loads(data: bytes | str, source: str = "<string>") -> Scenario:
-    if isinstance(data, str):
-        data = data.encode()
-    try:
-        sc = msgspec.toml.decode(data, type=Scenario)
-    except msgspec.ValidationError as e:
-        raise ScenarioError(f"{source}: {_readable(str(e))}") from None
-    except (msgspec.DecodeError, UnicodeDecodeError) as e:
-        raise ScenarioError(f"{source}: not valid TOML: {e}") from None
-    if sc.source:
-        raise ScenarioError(f"{source}: at `source`: a field set by the loader, not the file")
-    return msgspec.structs.replace(sc, source=source)
-
-
-def dumps(sc: Scenario) -> bytes:
-    """The scenario as TOML (every field explicit), e.g. the effective scenario of a run."""
-    import tomli_w
-
-    return tomli_w.dumps(_drop_none(msgspec.to_builtins(msgspec.structs.replace(sc, source=""))),
-                         ).encode()
-
-
-def _drop_none(obj):
-    if isinstance(obj, dict):
-        return {k: _drop_none(v) for k, v in obj.items() if v is not None and k != "source"}
-    if isinstance(obj, list):
-        return [_drop_none(v) for v in obj]
-    return obj
-
-
-def _readable(msg: str) -> str:
-    """'Expected `float`, got `str` - at `$.region.x[1]`' -> 'at `region.x[1]`: expected ...'."""
-    text, sep, where = msg.rpartition(" - at ")
-    if not sep:
-        text, where = msg, ""
-    where = where.strip("`").removeprefix("$").lstrip(".")
-    field, colon, rest = text.partition(": ")
-    if colon and field.isidentifier():  # our own checks say "field: what was expected"
-        where, text = f"{where}.{field}" if where else field, rest
-    return f"at `{where or 'top level'}`: {text[0].lower() + text[1:]}"

@@ -65,7 +65,7 @@ class Checkpoints:
         self.mission = mission
         self.run: float | None = None
         self.restarts = 0
-        self.log = log or logging.getLogger(f"smc.checkpoint.{name}")
+        self.log = log or logging.getLogger(f"smc.runtime.checkpoint.{name}")
         self.fsync = fsync
         self.saved = 0  # checkpoints written by this process
         self._warned = False

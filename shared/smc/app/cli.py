@@ -19,8 +19,7 @@ import time
 from pathlib import Path
 
 from smc import scenario as scenarios
-
-SERVICES = ("vehicle-sim", "atr-sensor", "fusion", "coordinator", "recorder")
+from smc.runtime import roles
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -96,8 +95,8 @@ def _parser() -> argparse.ArgumentParser:
     bc.set_defaults(func=_cmd_bench_coverage)
 
     sv = sub.add_parser("service", help="run one service over Zenoh")
-    sv.add_argument("name", choices=SERVICES)
-    from smc.runtime.node import add_arguments
+    sv.add_argument("name", choices=roles.SERVICES)
+    from smc.launch.node import add_arguments
 
     add_arguments(sv)
     sv.set_defaults(func=_cmd_service)
@@ -113,7 +112,7 @@ def _mission_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=_positive_float, help="mission time [s] (default T_f)")
     p.add_argument("--seed", type=int, help="seed (default: the scenario's)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
-    p.add_argument("--strategy", choices=["smc", "lawnmower", "random"],
+    p.add_argument("--strategy", choices=scenarios.STRATEGIES,
                    help="how the coordinator steers (default: the scenario's)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -139,9 +138,10 @@ def _cmd_scenarios(args) -> int:
 
 
 def _cmd_service(args) -> int:
-    from smc.runtime import node
+    from smc.launch import node
+    from smc_services import registry
 
-    return node.run(args.name, args)
+    return node.run(registry()[args.name], args)
 
 
 def _bar(total: float, desc: str, quiet: bool):
@@ -154,9 +154,7 @@ def _bar(total: float, desc: str, quiet: bool):
 
 def _cmd_sim(args) -> int:
     from smc.mission import Mission
-    from smc.runtime.launcher import effective
-
-    sc = effective(scenarios.load(args.scenario), strategy=args.strategy)
+    sc = scenarios.effective(scenarios.load(args.scenario), strategy=args.strategy)
     mission = Mission.from_scenario(sc, vehicles=args.vehicles, duration=args.duration,
                                     seed=args.seed, model=args.model)
     out: Path = args.out
@@ -184,8 +182,8 @@ def _cmd_sim(args) -> int:
 
 
 def _sim_services(mission, out: Path, bar) -> dict:
-    from smc.export import write_outputs
-    from smc.runtime.simulated import build
+    from smc.app.export import write_outputs
+    from smc.app.simulated import build
 
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(name)s %(levelname)s %(message)s")
@@ -198,16 +196,20 @@ def _sim_services(mission, out: Path, bar) -> dict:
 
 
 def _sim_ideal(mission, out: Path, bar) -> dict:
-    from smc import plots, records
-    from smc.ideal import simulate
+    import numpy as np
+
+    from smc.app import plots, records
+    from smc.app.ideal import simulate
 
     def progress(t: float, phi: float) -> None:
         bar.update(round(t) - bar.n)
         bar.set_postfix_str(f"phi={phi:.4f}", refresh=False)
 
     res = simulate(mission, progress)
-    records.write_trajectory(out / "trajectory.csv", res.t, res.x, res.y, res.z, res.heading,
-                             res.speed, res.turn_rate)
+    records.write_tracks(out / "trajectory.csv", {
+        j: np.column_stack([res.t] + [a[:, j] for a in (res.x, res.y, res.z, res.heading,
+                                                         res.speed, res.turn_rate)])
+        for j in range(res.x.shape[1])})
     records.write_metric(out / "metric.csv", res.metric_t, res.phi)
     records.write_prior(out / "prior.npz", mission.grid, mission.density)
     title = f"{mission.scenario.name}: {mission.n_vehicles} x {mission.model.label}, " \
@@ -233,11 +235,14 @@ def _tracking_text(summary: dict) -> str:
 def _cmd_run(args) -> int:
     import signal
 
-    from smc.export import export_mcap
-    from smc.runtime import launcher
+    from smc.app.export import export_mcap
+    from smc.launch import launcher
+    from smc_services.recorder.mcap_log import log_segments
 
     sc = scenarios.load(args.scenario)
     out: Path = args.out
+    for old in log_segments(out / "mission.mcap"):  # an earlier mission's log here goes
+        old.unlink()
     n = args.vehicles or sc.vehicles.count
     duration = args.duration or sc.mission.duration
     mission_name = args.mission or f"{sc.name}-{int(time.time())}"
@@ -282,7 +287,7 @@ def _cmd_run(args) -> int:
 
 
 def _export_quietly(out: Path) -> None:
-    from smc.export import export_mcap
+    from smc.app.export import export_mcap
 
     try:
         export_mcap(out / "mission.mcap", out)
@@ -294,7 +299,7 @@ def _export_quietly(out: Path) -> None:
 def _cmd_start(args) -> int:
     import signal
 
-    from smc.runtime import launcher
+    from smc.launch.station import ZenohStation
     from smc.runtime import zenoh_bus as zb
 
     sc = scenarios.load(args.scenario)
@@ -302,11 +307,10 @@ def _cmd_start(args) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    station = launcher.Station(zb.load_config(args.zenoh), args.mission)
+    station = ZenohStation(zb.load_config(args.zenoh), args.mission)
     try:
         keys = station.keys
-        want = {keys.alive(r, 0) for r in ("recorder", "fusion", "coordinator")}
-        want |= {keys.alive(r, i) for r in ("vehicle-sim", "atr-sensor") for i in range(n)}
+        want = {keys.alive(r, i) for r, i in roles.services(n)}
         deadline = time.monotonic() + args.timeout
         while station.missing(want):
             if stop.is_set() or time.monotonic() > deadline:
@@ -337,7 +341,7 @@ def _choices(text: str, allowed, what: str) -> list[str]:
 
 
 def _cmd_bench_search(args) -> int:
-    from smc import experiments as ex
+    from smc.app import experiments as ex
 
     strategies = _choices(args.strategies, ex.STRATEGIES, "--strategies")
     settings = _choices(args.settings, ex.SETTINGS + tuple(ex.FAULTS), "--settings")
@@ -357,7 +361,7 @@ def _cmd_bench_search(args) -> int:
 
 
 def _cmd_bench_coverage(args) -> int:
-    from smc import experiments as ex
+    from smc.app import experiments as ex
 
     strategies = _choices(args.strategies, ex.STRATEGIES, "--strategies")
     vehicles = [int(v) for v in _choices(args.vehicles, [str(i) for i in range(1, 65)],
@@ -374,8 +378,8 @@ def _cmd_bench_coverage(args) -> int:
 
 
 def _cmd_export(args) -> int:
-    from smc.export import export_mcap
-    from smc.records import log_segments
+    from smc.app.export import export_mcap
+    from smc_services.recorder.mcap_log import log_segments
 
     log = args.log / "mission.mcap" if args.log.is_dir() else args.log
     if not log.is_file():

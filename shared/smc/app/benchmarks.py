@@ -17,7 +17,7 @@ from smc.domain import Region
 from smc.planner import Planner
 from smc.reference import rollout_numpy
 from smc.rollout import rollout
-from smc.vehicles import Limits, Model, VehicleState
+from smc.vehicles import Limits, Model, TeamState
 
 TARGET_US, AIM_US, FLOOR_US = 10.0, 3.0, 1.0  # per vehicle-step at N = 8 (issue 2)
 
@@ -73,7 +73,7 @@ def replan_ms(N: int = 8) -> float:
     mu = b.decompose(np.ones((50, 50)))
     planner = Planner(b, region, Model.DUBINS2, Limits(), horizon=5.0, dt=0.05)
     rng = np.random.default_rng(2)
-    state = VehicleState(rng.uniform(20, 180, N), rng.uniform(20, 180, N),
+    state = TeamState(rng.uniform(20, 180, N), rng.uniform(20, 180, N),
                          rng.uniform(-3, 3, N), np.full(N, 7.5), np.zeros(N))
     cov = CoverageState(b, region, mu)
     cov.add_samples(rng.uniform(0, 200, (200, N)), rng.uniform(0, 200, (200, N)), 0.05)
@@ -87,7 +87,8 @@ def safety_cost(duration: float = 60.0) -> dict:
     the bare model loop (`smc sim --ideal`) with and without the filter."""
     import msgspec
 
-    from smc import ideal, mission, scenario
+    from smc import mission, scenario
+    from smc.app import ideal
 
     sc = scenario.load("crowded")
     made = []
@@ -123,9 +124,9 @@ def sim_rtf(vehicles: int = 4, duration: float = 600.0) -> tuple[float, float]:
     from tempfile import TemporaryDirectory
 
     from smc import scenario
-    from smc.export import write_outputs
+    from smc.app.export import write_outputs
+    from smc.app.simulated import build
     from smc.mission import Mission
-    from smc.runtime.simulated import build
 
     m = Mission.from_scenario(scenario.load("bimodal"), vehicles=vehicles, duration=duration)
     build(m).run_until(5.0)  # warm up
@@ -148,8 +149,9 @@ def run_rtf(vehicles: int = 4, duration: float = 600.0, speed: float = 50.0) -> 
     from tempfile import TemporaryDirectory
 
     from smc import scenario
-    from smc.export import collect, commanded, read_mcap, tracking_error
-    from smc.runtime import launcher
+    from smc.app.export import collect, commanded, tracking_error
+    from smc.launch import launcher
+    from smc_services.recorder.mcap_log import read_mcap
 
     with TemporaryDirectory() as d:
         t0 = time.perf_counter()
@@ -177,8 +179,8 @@ def command_latency(n: int = 300, rate: float = 50.0) -> tuple[float, float]:
     from pathlib import Path
     from tempfile import TemporaryDirectory
 
+    from smc.launch import launcher
     from smc.messages import TrajectoryCommand
-    from smc.runtime import launcher
     from smc.runtime import zenoh_bus as zb
 
     base = time.time()
@@ -187,23 +189,23 @@ def command_latency(n: int = 300, rate: float = 50.0) -> tuple[float, float]:
         port = launcher.free_port()
         endpoint = f"tcp/127.0.0.1:{port}"
         router_cfg = zb.write_config(d / "r.json5", zb.router_config(endpoint))
-        router = subprocess.Popen([sys.executable, "-m", "smc.runtime.router", "--config",
+        router = subprocess.Popen([sys.executable, "-m", "smc.launch.router", "--config",
                                    str(router_cfg)], stdout=subprocess.DEVNULL,
                                   stderr=subprocess.DEVNULL)
         out = d / "lat.json"
         try:
             launcher.wait_port(port, launcher.Proc("router", "router", 0, router, d / "x"))
-            rx = subprocess.Popen([sys.executable, "-m", "smc.bench", "--latency-receiver",
+            rx = subprocess.Popen([sys.executable, "-m", "smc.app.benchmarks", "--latency-receiver",
                                    endpoint, str(base), str(n), str(out)],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             with zb.open_session(zb.client_config(endpoint)) as session:
-                bus = zb.ZenohBus(session, zb.EventLoop())
+                loop, stop = zb.EventLoop(), threading.Event()
+                bus = zb.ZenohBus(session, loop)
                 ready = threading.Event()
-                watch = session.liveliness().declare_subscriber(
-                    "smc/bench/alive/**", lambda s: ready.set(), history=True)
+                bus.watch_alive("smc/bench/alive/**", lambda key, alive: ready.set())
+                threading.Thread(target=loop.run, args=(stop,), daemon=True).start()
                 if not ready.wait(30):
                     raise RuntimeError("latency receiver did not come up")
-                watch.undeclare()
                 t = [0.1 * k for k in range(51)]
                 for k in range(n + 50):  # the first 50 while routes are being set up
                     cmd = TrajectoryCommand(vehicle=0, seq=k, issued=time.time() - base, t=t,
@@ -211,6 +213,7 @@ def command_latency(n: int = 300, rate: float = 50.0) -> tuple[float, float]:
                                             turn_rate=[0.0] * 51, z=50.0)
                     bus.publish("smc/bench/vehicle/0/command", cmd)
                     time.sleep(1.0 / rate)
+                stop.set()
                 rx.wait(timeout=30)
                 bus.close()
         finally:
@@ -254,7 +257,7 @@ def _latency_receiver(endpoint: str, base: float, n: int, out: str) -> int:
 def _evaluation_short(seeds: int = 6) -> None:
     """A short version of `smc bench search` and `smc bench coverage` (docs/results.md
     has the full ones): a minute or two on two cores."""
-    from smc import experiments as ex
+    from smc.app import experiments as ex
 
     print(f"== evaluation, short ({seeds} seeds per cell; docs/results.md for 200) ==")
     t0 = time.perf_counter()
@@ -267,7 +270,7 @@ def _evaluation_short(seeds: int = 6) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="smc.bench", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="smc.app.benchmarks", description=__doc__.split("\n\n")[0])
     p.add_argument("--latency-receiver", nargs=4, help=argparse.SUPPRESS)
     p.add_argument("--skip-runtime", action="store_true", help="only the numerical core")
     args = p.parse_args(argv)

@@ -7,15 +7,17 @@ replay a fault from a seed.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from smc.mission import Mission
+from smc.runtime import roles
 from smc.runtime.bus import Keys
 from smc.runtime.inproc import InProcBus, SimClock, Simulation
 from smc.runtime.service import Context, Service
-
-ORDER = ("recorder", "fusion", "coordinator", "vehicle-sim", "atr-sensor")
+from smc_services import registry
+from smc_services.recorder import MemorySink
 
 
 @dataclass
@@ -38,10 +40,6 @@ class SimulatedMission:
 
     def add(self, role: str, ident: int = 0, **options) -> Node:
         """Create a service node (subscriptions, then its liveliness token)."""
-        import logging
-
-        from smc_services import registry
-
         bus, clock = self.sim.node()
         log = logging.getLogger(f"smc.{role}.{ident}")
         ctx = Context(bus, clock, self.keys, self.mission, ident=ident, options=options, log=log)
@@ -71,17 +69,11 @@ class SimulatedMission:
 
 def build(mission: Mission, mission_name: str = "sim") -> SimulatedMission:
     """Every service of the mission, started at mission time 0."""
-    from smc_services.recorder import MemorySink
-
     net = mission.scenario.network
     sim = Simulation(mission.seed, delay=net.delay, jitter=net.jitter, loss=net.loss)
     sm = SimulatedMission(mission, sim, Keys(mission_name))
-    sm.add("recorder", sink=MemorySink())
-    sm.add("fusion")
-    sm.add("coordinator")
-    for i in range(mission.n_vehicles):
-        sm.add("vehicle-sim", i)
-        sm.add("atr-sensor", i)
+    for role, ident in roles.services(mission.n_vehicles):
+        sm.add(role, ident, **({"sink": MemorySink()} if role == "recorder" else {}))
     for node in list(sm.nodes.values()):
         sim.schedule(0.0, node.service.start)
     return sm

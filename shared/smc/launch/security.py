@@ -20,7 +20,7 @@ Access control (router side, on what it receives from each client):
   allow the coordinator" blocked the coordinator too. An allow list of owned keys has
   neither hole.
 
-    python -m smc.runtime.security DIR --mission NAME --vehicles N [--host ADDR ...]
+    python -m smc.launch.security DIR --mission NAME --vehicles N [--host ADDR ...]
 writes a deployment's certificates, passwords and one Zenoh config per process.
 """
 
@@ -37,41 +37,22 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from smc.runtime import roles
 from smc.runtime.bus import Keys
 
-PER_VEHICLE = ("vehicle-sim", "atr-sensor")  # one process (and one user) per vehicle id
-GROUND = ("station", "recorder", "fusion", "coordinator")  # station: the launcher/`smc start`
 MEET = ["declare_subscriber", "declare_queryable", "query", "declare_liveliness_subscriber",
         "liveliness_query"]  # anyone may listen and ask, in both directions
 DELIVER = ["put", "delete", "reply", "liveliness_token"]  # anyone may receive (egress)
 
 
-def user_of(role: str, ident: int = 0) -> str:
-    """The Zenoh user name of a service process: its process name in the launcher."""
-    return f"{role}-{ident}" if role in PER_VEHICLE else role
-
-
-def processes(n_vehicles: int) -> list[tuple[str, int]]:
-    """(role, id) of every process of a mission that connects to the router."""
-    return [(r, 0) for r in GROUND] + [(r, i) for i in range(n_vehicles) for r in PER_VEHICLE]
-
-
 def service_users(n_vehicles: int) -> list[str]:
-    return [user_of(r, i) for r, i in processes(n_vehicles)]
+    """The Zenoh user of every process of a mission: its process name (smc.runtime.roles)."""
+    return [roles.process_name(r, i) for r, i in roles.processes(n_vehicles)]
 
 
 def writes(keys: Keys, role: str, ident: int = 0) -> dict[str, list[str]]:
     """What a process may send the router, by message kind: its own keys, nothing else."""
-    if role not in (*GROUND, *PER_VEHICLE):
-        raise ValueError(f"role {role!r}: expected one of {', '.join(GROUND + PER_VEHICLE)}")
-    put = {
-        "coordinator": [keys.command(), keys.status()],
-        "fusion": [keys.targets()],
-        "station": [keys.start()],
-        "recorder": [],
-        "vehicle-sim": [keys.state(ident), keys.truth(ident)],
-        "atr-sensor": [keys.look(ident)],
-    }[role]
+    put = roles.role(role).publishes(keys, ident)
     if role == "station":  # announces the start, answers late joiners' queries for it
         return {"put": put, "reply": [keys.start()]}
     return {k: v for k, v in {"put": put, "liveliness_token": [keys.alive(role, ident)]}.items()
@@ -87,8 +68,8 @@ def access_control(mission: str, n_vehicles: int) -> dict:
     ]
     subjects = [{"id": "everyone"}]
     policies = [{"id": "everyone", "rules": ["meet", "deliver"], "subjects": ["everyone"]}]
-    for role, ident in processes(n_vehicles):
-        user, ids = user_of(role, ident), []
+    for role, ident in roles.processes(n_vehicles):
+        user, ids = roles.process_name(role, ident), []
         for kind, key_exprs in writes(keys, role, ident).items():
             messages = ["put", "delete"] if kind == "put" else [kind]
             ids.append(f"{user}/{kind}")
@@ -243,7 +224,7 @@ def _openssl(openssl: str, *args) -> None:
 def main(argv: list[str] | None = None) -> int:
     from smc.runtime import zenoh_bus as zb
 
-    p = argparse.ArgumentParser(prog="python -m smc.runtime.security",
+    p = argparse.ArgumentParser(prog="python -m smc.launch.security",
                                 description="certificates, passwords and Zenoh configs of "
                                 "a secure deployment (see deploy/zenoh/*-secure.json5)")
     p.add_argument("dir", type=Path, help="output folder, e.g. /etc/smc")

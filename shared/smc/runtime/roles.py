@@ -1,0 +1,63 @@
+"""Every role of a mission in one table: which processes a mission of N vehicles has, their
+names, the module each runs, and the keys each may publish on.
+
+The launcher (what to start and stop), the secure profile (a user and an access-control
+rule per process), the in-process simulation (what to build, in this order) and the
+command line (`smc service NAME`) all read this table; nothing else lists roles.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from smc.runtime.bus import Keys
+
+
+@dataclass(frozen=True)
+class Role:
+    name: str  # in keys, logs, process and user names ("vehicle-sim")
+    per_vehicle: bool  # one process per vehicle id, named "<role>-<id>"
+    module: str | None  # `python -m` entry point of its service; None: not a service
+    publishes: Callable[[Keys, int], list[str]]  # the keys it (alone) may put on
+
+
+ROLES: tuple[Role, ...] = (
+    # the ground station: the launcher or `smc start` (announces the start, watches status)
+    Role("station", False, None, lambda k, i: [k.start()]),
+    Role("recorder", False, "smc_services.recorder", lambda k, i: []),
+    Role("fusion", False, "smc_services.fusion", lambda k, i: [k.targets()]),
+    Role("coordinator", False, "smc_services.coordinator",
+         lambda k, i: [k.command(), k.status()]),
+    Role("vehicle-sim", True, "smc_services.vehicle_sim", lambda k, i: [k.state(i), k.truth(i)]),
+    Role("atr-sensor", True, "smc_services.atr_sensor", lambda k, i: [k.look(i)]),
+)
+BY_NAME: dict[str, Role] = {r.name: r for r in ROLES}
+SERVICES: tuple[str, ...] = tuple(r.name for r in ROLES if r.module is not None)
+
+
+def role(name: str) -> Role:
+    """The role of that name (ValueError naming the known ones otherwise)."""
+    try:
+        return BY_NAME[name]
+    except KeyError:
+        raise ValueError(f"role {name!r}: expected one of {', '.join(BY_NAME)}") from None
+
+
+def process_name(name: str, ident: int = 0) -> str:
+    """A process's name (and Zenoh user): "coordinator", "vehicle-sim-1"."""
+    return f"{name}-{ident}" if role(name).per_vehicle else name
+
+
+def services(n_vehicles: int) -> list[tuple[str, int]]:
+    """(role, id) of every service process of a mission, in the order they are built:
+    the ground services, then each vehicle's services in turn."""
+    ground = [(r.name, 0) for r in ROLES if r.module is not None and not r.per_vehicle]
+    return ground + [(r.name, i) for i in range(n_vehicles) for r in ROLES
+                     if r.module is not None and r.per_vehicle]
+
+
+def processes(n_vehicles: int) -> list[tuple[str, int]]:
+    """(role, id) of every process that connects to the mission's router: the station and
+    every service."""
+    return [(r.name, 0) for r in ROLES if r.module is None] + services(n_vehicles)
