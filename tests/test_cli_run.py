@@ -15,6 +15,8 @@ from smc import scenario
 from smc.launch import launcher
 from smc_services.recorder.mcap_log import read_mcap
 
+pytestmark = pytest.mark.zenoh
+
 SERVICES = ["router", "recorder", "fusion", "coordinator", "atr-sensor-0", "atr-sensor-1",
             "vehicle-sim-0", "vehicle-sim-1"]
 

@@ -76,6 +76,7 @@ def _router_config(tmp: Path, port: int) -> Path:
     return p
 
 
+@pytest.mark.zenoh
 def test_service_by_service_deployment(tmp_path):
     port = free_port()
     router_cfg, client_cfg = _router_config(tmp_path, port), _client_config(tmp_path, port)

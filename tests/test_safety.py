@@ -203,6 +203,7 @@ def test_head_on_pair_keeps_its_distance_and_without_the_filter_does_not():
     assert min_pair_distance(res.x, res.y, res.z).min() < 20.0
 
 
+@pytest.mark.slow
 def test_geofence_and_no_fly_hold_for_a_lone_vehicle():
     sc = scenario.load("bimodal")
     sc = _with_safety(sc, geofence_margin=15.0,
@@ -248,6 +249,8 @@ def test_scenario_checks_safety_fields():
     assert not SafetySpec().enabled and SafetySpec(min_separation=5.0).enabled
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(1200)  # 180 s alone; three times that beside two CPU hogs
 def test_crowded_600_s_never_brings_a_pair_closer_than_the_minimum():
     """Eight vehicles on four layers, launched together at one altitude, flown for 600 s
     by the services with the vehicle simulator (wind, lag, tracking error): the true 3D

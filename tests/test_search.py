@@ -253,6 +253,7 @@ def test_bad_target_fields_are_errors(tmp_path):
         scenario.load(str(p))
 
 
+@pytest.mark.slow
 def test_twenty_seeds_find_and_classify_every_target_and_never_a_false_one():
     """Measured: 17 of 20 seeds find and classify all four targets within T_f (median
     284 s), no false confirmation. In the others the vehicle spends its flight time on

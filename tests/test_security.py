@@ -61,6 +61,7 @@ def client(profile, endpoint, user, usrpwd: dict | None = None):
     return zb.open_session(zb.client_config(endpoint, **extra))
 
 
+@pytest.mark.zenoh
 def test_a_client_without_valid_credentials_cannot_connect(router):
     profile, endpoint = router
     with pytest.raises(zenoh.ZError):
@@ -73,6 +74,7 @@ def test_a_client_without_valid_credentials_cannot_connect(router):
         pass
 
 
+@pytest.mark.zenoh
 def test_only_the_coordinator_reaches_a_vehicle_with_a_command(router):
     keys = Keys(MISSION)
     cmd = TrajectoryCommand(vehicle=0, seq=0, issued=1.0, t=[1.0, 2.0], x=[0.0, 1.0],
@@ -94,6 +96,7 @@ def test_only_the_coordinator_reaches_a_vehicle_with_a_command(router):
             (listener, got[f"{listener}/by-key"])
 
 
+@pytest.mark.zenoh
 def test_only_vehicle_i_publishes_its_own_state_and_truth(router):
     keys = Keys(MISSION)
     s0 = VehicleState(vehicle=0, t=1.0, x=1.0, y=2.0, z=50.0, heading=0.0, speed=1.0,
@@ -116,6 +119,7 @@ def test_only_vehicle_i_publishes_its_own_state_and_truth(router):
     assert got["recorder/by-key"] == owners, got["recorder/by-key"]
 
 
+@pytest.mark.zenoh
 def test_only_the_station_answers_for_the_start_and_no_one_fakes_a_token(router):
     profile, endpoint = router
     keys = Keys(MISSION)
@@ -173,6 +177,7 @@ def test_the_deployment_files_load_and_name_their_secrets(tmp_path):
         assert (f.stat().st_mode & 0o077) == 0, f
 
 
+@pytest.mark.zenoh
 def test_smc_run_secure_flies_and_keeps_its_secrets(tmp_path):
     out = tmp_path / "run"
     p = subprocess.Popen(

@@ -21,6 +21,8 @@ from smc.messages import (
 )
 from smc_services.recorder.mcap_log import read_mcap
 
+pytestmark = pytest.mark.zenoh
+
 SPEED = 20.0
 # Tracking bound: a fifth of the camera footprint radius (R = 25 ft). Far below R, the
 # footprint the vehicle actually sweeps is the one the planner meant; the autopilot's
