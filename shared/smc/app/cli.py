@@ -6,6 +6,7 @@
     smc start --scenario FILE --zenoh CONFIG --mission NAME [--speed X] [--duration S]
     smc service NAME --scenario FILE --zenoh CONFIG [--id N] [--mission NAME] [--log PATH]
                      [--state DIR]
+    smc evaluate search|coverage [...] --out DIR   (seeded Monte-Carlo, docs/results.md)
     smc scenarios
 """
 
@@ -74,8 +75,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="wall seconds to wait for every service (default 300)")
     st.set_defaults(func=_cmd_start)
 
-    b = sub.add_parser("bench", help="evaluation: seeded Monte-Carlo of search strategies")
-    bsub = b.add_subparsers(dest="bench", required=True)
+    b = sub.add_parser("evaluate", help="seeded Monte-Carlo evaluation of search strategies")
+    bsub = b.add_subparsers(dest="evaluation", required=True)
     bs = bsub.add_parser("search", help="time to find every target, per setting and strategy")
     bs.add_argument("--seeds", type=_positive_int, default=20)
     bs.add_argument("--strategies", default="smc,lawnmower,random")
@@ -84,7 +85,7 @@ def _parser() -> argparse.ArgumentParser:
     bs.add_argument("--workers", type=_positive_int, help="processes (default: all cores)")
     bs.add_argument("--out", required=True, type=Path)
     bs.add_argument("--quiet", action="store_true")
-    bs.set_defaults(func=_cmd_bench_search)
+    bs.set_defaults(func=_cmd_evaluate_search)
     bc = bsub.add_parser("coverage", help="phi(t) and its decay for each strategy")
     bc.add_argument("--vehicles", default="1,4,8")
     bc.add_argument("--strategies", default="smc,lawnmower,random")
@@ -92,7 +93,7 @@ def _parser() -> argparse.ArgumentParser:
     bc.add_argument("--workers", type=_positive_int)
     bc.add_argument("--out", required=True, type=Path)
     bc.add_argument("--quiet", action="store_true")
-    bc.set_defaults(func=_cmd_bench_coverage)
+    bc.set_defaults(func=_cmd_evaluate_coverage)
 
     sv = sub.add_parser("service", help="run one service over Zenoh")
     sv.add_argument("name", choices=roles.SERVICES)
@@ -340,7 +341,7 @@ def _choices(text: str, allowed, what: str) -> list[str]:
     return items
 
 
-def _cmd_bench_search(args) -> int:
+def _cmd_evaluate_search(args) -> int:
     from smc.app import experiments as ex
 
     strategies = _choices(args.strategies, ex.STRATEGIES, "--strategies")
@@ -360,7 +361,7 @@ def _cmd_bench_search(args) -> int:
     return 0
 
 
-def _cmd_bench_coverage(args) -> int:
+def _cmd_evaluate_coverage(args) -> int:
     from smc.app import experiments as ex
 
     strategies = _choices(args.strategies, ex.STRATEGIES, "--strategies")

@@ -1,4 +1,4 @@
-"""Seeded Monte-Carlo comparison of search strategies (`smc bench search`).
+"""Seeded Monte-Carlo comparison of search strategies (`smc evaluate search`).
 
 Every mission is the real services on the in-process bus, as `smc sim` runs them; only the
 coordinator's strategy and the sensor setting change. Settings (all from `search`):
