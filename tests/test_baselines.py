@@ -112,8 +112,8 @@ def test_summary_counts_missions_beyond_tf_as_late():
 
 
 def test_evaluate_search_cli_writes_csv_table_and_figure(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "smc.app.cli", "evaluate", "search", "--seeds", "2",
-                           "--settings", "nominal", "--strategies", "smc,lawnmower",
+    proc = subprocess.run([sys.executable, "-m", "smc.app.cli", "evaluate", "search",
+                           "--seeds", "2", "--settings", "nominal", "--strategies", "smc,lawnmower",
                            "--out", str(tmp_path), "--quiet", "--workers", "2"],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
