@@ -26,7 +26,9 @@ from smc.messages import Message as MessageUnion
 
 log = logging.getLogger(__name__)
 
-ALIVE_TOPIC_SUFFIX = "alive-events"
+SCHEMA_PREFIX = "smc."  # schema names: smc.<message type>, smc.AliveEvent
+ALIVE_TOPIC_SUFFIX = "alive-events"  # liveliness events on smc/<mission>/alive-events
+ALIVE_SCHEMA_NAME = SCHEMA_PREFIX + "AliveEvent"
 ALIVE_SCHEMA = {"type": "object", "title": "AliveEvent",
                 "properties": {"key": {"type": "string"}, "alive": {"type": "boolean"},
                                "t": {"type": "number"}}}
@@ -55,11 +57,11 @@ class McapSink:
         self._enc = msgspec.json.Encoder()
         self._schemas = {
             cls.__name__: self._w.register_schema(
-                name=f"smc.{cls.__name__}", encoding="jsonschema",
+                name=SCHEMA_PREFIX + cls.__name__, encoding="jsonschema",
                 data=json.dumps(json_schema(cls)).encode())
             for cls in ALL_TYPES}
         self._alive_schema = self._w.register_schema(
-            name="smc.AliveEvent", encoding="jsonschema", data=json.dumps(ALIVE_SCHEMA).encode())
+            name=ALIVE_SCHEMA_NAME, encoding="jsonschema", data=json.dumps(ALIVE_SCHEMA).encode())
         self._channels: dict[str, int] = {}
         self._mission = mission
         now = time.time_ns()
@@ -173,7 +175,7 @@ def _read_segment(path) -> _Segment:
             for rec in StreamReader(f, skip_magic=False).records:
                 if isinstance(rec, Message):
                     topic, schema = channels.get(rec.channel_id, ("", ""))
-                    if not schema.startswith("smc.") or schema == "smc.AliveEvent":
+                    if not schema.startswith(SCHEMA_PREFIX) or schema == ALIVE_SCHEMA_NAME:
                         continue
                     try:
                         messages.append((rec.log_time / 1e9, topic, decoder.decode(rec.data)))
