@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from smc import safe_rollout
+from smc import dynamics, safe_rollout
 from smc.basis import Basis
 from smc.coverage import CoverageState
 from smc.domain import Region
@@ -107,12 +107,10 @@ class Planner:
         L = self.region.scale
         v = np.clip(state.speed, lim.v_min, lim.v_max)
         w = np.clip(state.turn_rate, lim.w_min, lim.w_max)
-        v_a, v_d = (lim.v_min + lim.v_max) / 2, (lim.v_max - lim.v_min) / 2
-        w_a, w_d = (lim.w_min + lim.w_max) / 2, (lim.w_max - lim.w_min) / 2
         px, py = self.region.to_scaled(state.x, state.y)
         out = np.empty((state.n, 7))
         out[:, 0], out[:, 1], out[:, 2] = px, py, state.heading
         out[:, 3], out[:, 4] = v / L, w
-        out[:, 5] = np.arcsin(np.clip((v - v_a) / v_d, -1.0, 1.0))
-        out[:, 6] = np.arcsin(np.clip((w - w_a) / w_d, -1.0, 1.0))
+        out[:, 5] = dynamics.to_angle(v, *dynamics.centre_and_half_range(lim.v_min, lim.v_max))
+        out[:, 6] = dynamics.to_angle(w, *dynamics.centre_and_half_range(lim.w_min, lim.w_max))
         return out

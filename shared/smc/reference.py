@@ -3,11 +3,15 @@ kernel (rollout.py) is tested against, and the baseline `make bench` compares it
 
 Same equations, same step order: gradient B from S(t) (eq. 13), boundary control outside
 (eq. 31-32), the control law (eq. 12, 16-19, 24-27), then S(t + dt) = S(t) + dt W(t) (eq. 9).
+It integrates the models itself, not with smc.dynamics (an oracle sharing the kernel's steps
+would prove nothing); only the angle wrap is shared.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from smc.dynamics import wrap
 
 
 def rollout_numpy(model, n_steps, dt, S, mu, Lambda, ih, ax, ay, lim, state, record):
@@ -35,7 +39,7 @@ def rollout_numpy(model, n_steps, dt, S, mu, Lambda, ih, ax, ay, lim, state, rec
             uy = np.where(n > 0, -v_max * By / safe, 0.0)
             v = np.hypot(ux, uy)
             th_new = np.where(v > 0, np.arctan2(uy, ux), th)
-            w = _wrap(th_new - th) / dt
+            w = wrap(th_new - th) / dt
             th = th_new
             _record(record, step, px, py, th, v, w)
             px, py = px + ux * dt, py + uy * dt
@@ -57,7 +61,7 @@ def rollout_numpy(model, n_steps, dt, S, mu, Lambda, ih, ax, ay, lim, state, rec
             tm, vm = 0.5 * (th + th_new), 0.5 * (v + v_new)
             px, py = px + vm * np.cos(tm) * dt, py + vm * np.sin(tm) * dt
             th, v, w = th_new, v_new, w_new
-        th = _wrap(th)
+        th = wrap(th)
         S += dt * (cu[inside].T @ cv[inside] - inside.sum() * mu)
         inside_time += dt * inside.sum()
     state[:] = np.column_stack([px, py, th, v, w, al, be])
@@ -65,9 +69,5 @@ def rollout_numpy(model, n_steps, dt, S, mu, Lambda, ih, ax, ay, lim, state, rec
     return inside_time
 
 
-def _wrap(a):
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
 def _record(record, step, px, py, th, v, w):
-    record[step] = np.column_stack([px, py, _wrap(th), v, w])
+    record[step] = np.column_stack([px, py, wrap(th), v, w])

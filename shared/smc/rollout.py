@@ -3,7 +3,8 @@ integrated together for every vehicle over a horizon.
 
 Per vehicle-step it evaluates 2(K+1) cosines and sines by the angle-addition recurrence
 and does three (K+1)^2 contractions (B_x, B_y and the update of S_k); nothing loops over
-modes in Python. `coverage_gradient` exposes the gradient alone for tests.
+modes in Python. The vehicle models' steps are smc.dynamics' (inlined here), the control
+laws smc.control's. `coverage_gradient` exposes the gradient alone for tests.
 """
 
 from __future__ import annotations
@@ -14,15 +15,18 @@ import numpy as np
 from numba import njit
 
 from smc.control import dubins1, dubins2, point_mass
+from smc.dynamics import (
+    centre_and_half_range,
+    dubins1_step,
+    dubins2_step,
+    from_angle,
+    point_mass_step,
+    turn_rate,
+    wrap,
+)
 
 # Columns of the rollout record.
 PX, PY, THETA, SPEED, TURN = range(5)
-
-
-@njit(cache=True)
-def wrap_angle(a):
-    """Angle wrapped to [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @njit(cache=True, inline="always")
@@ -89,8 +93,8 @@ def rollout(model, n_steps, dt, S, mu, Lambda, ih, ax, ay, lim, state, record):
     pk = np.pi * np.arange(K1)
     v_min, v_max, w_min, w_max, F_min, F_max, T_min, T_max, c_v, c_w = (
         lim[0], lim[1], lim[2], lim[3], lim[4], lim[5], lim[6], lim[7], lim[8], lim[9])
-    v_a, v_d = 0.5 * (v_min + v_max), 0.5 * (v_max - v_min)
-    w_a, w_d = 0.5 * (w_min + w_max), 0.5 * (w_max - w_min)
+    v_a, v_d = centre_and_half_range(v_min, v_max)
+    w_a, w_d = centre_and_half_range(w_min, w_max)
     Fb_min, Fb_max, Tb_min, Tb_max = F_min / v_d, F_max / v_d, T_min / w_d, T_max / w_d
 
     cu = np.empty((N, K1))
@@ -125,35 +129,27 @@ def rollout(model, n_steps, dt, S, mu, Lambda, ih, ax, ay, lim, state, record):
                 ux, uy = point_mass(Bx, By, v_max)
                 v = math.hypot(ux, uy)
                 th_new = math.atan2(uy, ux) if v > 0.0 else th
-                w = wrap_angle(th_new - th) / dt
+                w = turn_rate(th, th_new, dt)
                 th = th_new
                 _record(record, step, j, px, py, th, v, w)
-                px += ux * dt
-                py += uy * dt
+                px, py = point_mass_step(px, py, ux, uy, dt)
             elif model == 1:
                 v, w = dubins1(Bx, By, th, v_min, v_max, w_min, w_max)
                 _record(record, step, j, px, py, th, v, w)
-                tm = th + 0.5 * w * dt
-                px += v * math.cos(tm) * dt
-                py += v * math.sin(tm) * dt
-                th += w * dt
+                px, py, th = dubins1_step(px, py, th, v, w, dt)
             else:
                 _record(record, step, j, px, py, th, v, w)
                 Fb, Tb = dubins2(Bx, By, v, th, w, al, be, c_v, c_w,
                                  Fb_min, Fb_max, Tb_min, Tb_max, not inside[j])
                 al += Fb * dt  # eq. 22
                 be += Tb * dt
-                v_new = v_a + v_d * math.sin(al)
-                w_new = w_a + w_d * math.sin(be)
-                th_new = th + 0.5 * (w + w_new) * dt
-                tm = 0.5 * (th + th_new)
-                vm = 0.5 * (v + v_new)
-                px += vm * math.cos(tm) * dt
-                py += vm * math.sin(tm) * dt
-                th, v, w = th_new, v_new, w_new
+                v_new = from_angle(al, v_a, v_d)
+                w_new = from_angle(be, w_a, w_d)
+                px, py, th = dubins2_step(px, py, th, v, w, v_new, w_new, dt)
+                v, w = v_new, w_new
             state[j, 0] = px
             state[j, 1] = py
-            state[j, 2] = wrap_angle(th)
+            state[j, 2] = wrap(th)
             state[j, 3] = v
             state[j, 4] = w
             state[j, 5] = al
@@ -185,6 +181,6 @@ def rollout(model, n_steps, dt, S, mu, Lambda, ih, ax, ay, lim, state, record):
 def _record(record, step, j, px, py, th, v, w):
     record[step, j, PX] = px
     record[step, j, PY] = py
-    record[step, j, THETA] = wrap_angle(th)
+    record[step, j, THETA] = wrap(th)
     record[step, j, SPEED] = v
     record[step, j, TURN] = w

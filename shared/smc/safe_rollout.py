@@ -8,10 +8,9 @@ starts), the CBF-QP corrects the input, and the step is integrated with it here.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from smc import dynamics
 from smc.domain import Region
 from smc.rollout import PX, PY, SPEED, THETA, TURN, rollout
 from smc.safety import SafetyFilter
@@ -66,31 +65,27 @@ def step_with(model: Model, limits: Limits, ks: np.ndarray, u: np.ndarray, L: fl
         uy = np.where(over, uy * limits.v_max / np.maximum(speed, 1e-12), uy)
         speed = np.minimum(speed, limits.v_max)
         th_new = np.where(speed > 0, np.arctan2(uy, ux), th)
-        w = _wrap(th_new - th) / dt
-        new[:, 0], new[:, 1] = px + ux / L * dt, py + uy / L * dt
+        w = dynamics.turn_rate(th, th_new, dt)
+        new[:, 0], new[:, 1] = dynamics.point_mass_step(px, py, ux / L, uy / L, dt)
         new[:, 2], new[:, 3], new[:, 4] = th_new, speed / L, w
         row = np.column_stack([px, py, th_new, speed / L, w])
     elif model == Model.DUBINS1:
         v, w = u[:, 0] / L, u[:, 1]
-        tm = th + 0.5 * w * dt
-        new[:, 0], new[:, 1] = px + v * np.cos(tm) * dt, py + v * np.sin(tm) * dt
-        new[:, 2], new[:, 3], new[:, 4] = th + w * dt, v, w
+        new[:, 0], new[:, 1], new[:, 2] = dynamics.dubins1_step(px, py, th, v, w, dt)
+        new[:, 3], new[:, 4] = v, w
         row = np.column_stack([px, py, th, v, w])
     else:
         v, w = u[:, 0] / L, u[:, 1]
-        th_new = th + 0.5 * (w0 + w) * dt
-        tm, vm = 0.5 * (th + th_new), 0.5 * (v0 + v)
-        new[:, 0], new[:, 1] = px + vm * np.cos(tm) * dt, py + vm * np.sin(tm) * dt
-        new[:, 2], new[:, 3], new[:, 4] = th_new, v, w
+        new[:, 0], new[:, 1], new[:, 2] = dynamics.dubins2_step(px, py, th, v0, w0, v, w, dt)
+        new[:, 3], new[:, 4] = v, w
         # alpha, beta of eq. 22 that give this speed and yaw rate, on the branch they were on
-        lim = limits
-        new[:, 5] = _same_branch(al, (u[:, 0] - 0.5 * (lim.v_min + lim.v_max))
-                                 / (0.5 * (lim.v_max - lim.v_min)))
-        new[:, 6] = _same_branch(be, (u[:, 1] - 0.5 * (lim.w_min + lim.w_max))
-                                 / (0.5 * (lim.w_max - lim.w_min)))
+        v_a, v_d = dynamics.centre_and_half_range(limits.v_min, limits.v_max)
+        w_a, w_d = dynamics.centre_and_half_range(limits.w_min, limits.w_max)
+        new[:, 5] = dynamics.to_angle(u[:, 0], v_a, v_d, near=al)
+        new[:, 6] = dynamics.to_angle(u[:, 1], w_a, w_d, near=be)
         row = np.column_stack([px, py, th, v0, w0])
-    new[:, 2] = _wrap(new[:, 2])
-    row[:, 2] = _wrap(row[:, 2])
+    new[:, 2] = dynamics.wrap(new[:, 2])
+    row[:, 2] = dynamics.wrap(row[:, 2])
     return new, row
 
 
@@ -147,7 +142,7 @@ def filtered(safety: SafetyFilter, model: Model, limits: Limits, region: Region,
         inside += _fused(model, k1, dt, S, kernel_args, ks, record, k)
         k += k1
     record[n] = ks[:, :5]
-    record[n, :, 2] = _wrap(record[n, :, 2])
+    record[n, :, 2] = dynamics.wrap(record[n, :, 2])
     return inside
 
 
@@ -169,11 +164,3 @@ def _fused(model, n_steps, dt, S, kernel_args, ks, record, k) -> float:
     record[k:k + n_steps] = head[:-1]
     return inside
 
-
-def _same_branch(angle: np.ndarray, s: np.ndarray) -> np.ndarray:
-    a = np.arcsin(np.clip(s, -1.0, 1.0))
-    return np.where(np.cos(angle) >= 0, a, math.pi - a)
-
-
-def _wrap(a):
-    return (a + math.pi) % (2.0 * math.pi) - math.pi

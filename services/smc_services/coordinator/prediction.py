@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from smc.dynamics import wrap
 from smc.messages import TrajectoryCommand, VehicleState
 
 
@@ -29,7 +30,7 @@ def predict(st: VehicleState, cmd: TrajectoryCommand | None, now: float,
         (x0, x1), (y0, y1) = np.interp([st.t, now], t, cmd.x), np.interp([st.t, now], t, cmd.y)
         if math.hypot(st.x - x0, st.y - y0) <= tolerance:
             h0, h1 = np.interp([st.t, now], t, np.unwrap(cmd.heading))
-            heading = (st.heading + h1 - h0 + math.pi) % (2 * math.pi) - math.pi
+            heading = wrap(st.heading + h1 - h0)
             return (st.x + x1 - x0, st.y + y1 - y0, heading,
                     float(np.interp(now, t, cmd.speed)), float(np.interp(now, t, cmd.turn_rate)))
     return (st.x + st.speed * math.cos(st.heading) * lag,

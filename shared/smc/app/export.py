@@ -18,6 +18,7 @@ import numpy as np
 
 from smc.app import plots, records
 from smc.coverage import MAX_SAMPLE_GAP, CoverageState
+from smc.dynamics import wrap
 from smc.messages import (
     MissionStatus,
     TargetBeliefs,
@@ -127,7 +128,7 @@ def commanded(tracks: Tracks, commands: dict[int, list[TrajectoryCommand]],
             heading = np.interp(t, ct, np.unwrap(c.heading))
             parts.append(np.column_stack([
                 t, np.interp(t, ct, c.x), np.interp(t, ct, c.y), np.full(len(t), c.z),
-                np.remainder(heading + np.pi, 2 * np.pi) - np.pi,
+                wrap(heading),
                 np.interp(t, ct, c.speed), np.interp(t, ct, c.turn_rate)]))
         if parts:
             out[v] = np.concatenate(parts)
