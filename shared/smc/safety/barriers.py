@@ -1,48 +1,13 @@
-"""Safety filter of the planner: a control-barrier-function QP (CBF-QP) per planner step.
+"""The barriers of the safety filter (smc.safety): the backup manoeuvre's loiter circles,
+the geofence and no-fly polygons, and each barrier's value h and row A u >= b.
 
-SMC alone keeps vehicles apart only by their altitude layers (eq. 33). When vehicles share
-a layer, or climb through each other's, this filter changes each step's command as little
-as possible so that every pair stays `min_separation` apart in 3D, every vehicle inside the
-geofence and out of the no-fly polygons.
-
-A fixed-wing vehicle cannot stop, so the barriers are built on a backup manoeuvre that
-every vehicle can always fly and that keeps it in a known disc: turn clockwise at the full
-rate omega_b at constant speed v, a loiter circle of radius r = v / omega_b about the centre
-c = p + r e_R (e_R the heading turned right). The barriers ask that these discs keep apart
-and clear of the fence and the no-fly zones (the evasive circles of Squires, Pierpaoli and
-Egerstedt, "Constructive barrier certificates with applications to fixed-wing aircraft
-collision avoidance", CCTA 2018):
-
-- pair:     h = g |g| + dz^2 - D^2,  g = |c_i - c_j| - r_i - r_j - margin
-- geofence: h = n_e . c - o_e - r - margin  for each edge e of the convex fence
-- no-fly:   h = d(c) - r - margin, d the distance of c outside the polygon.
-
-h >= 0 keeps the vehicles D apart in 3D (|p - c| = r) and inside the fence, and the
-backup (every vehicle turning clockwise at full rate, holding its speed) leaves every
-centre and radius where it is, so h' = 0 for every barrier at once (in continuous time and
-for altitudes that keep their vertical separation): from any state where all hold, the QP
-asking h' >= -gamma h of all of them has an exact answer (the old
-heading-based barriers each had one alone but not together, and a crowd at the fence made
-the QP choose between a pair and the fence). The centres' velocity
-c' = v (1 + omega / omega_b) e + (v' / omega_b) e_R is linear in the inputs (the speed at
-a step's end, the yaw rate), so each barrier gives one linear row. A heavily weighted slack
-still softens every row: a state outside the set (a gust, a late report, a launch too
-close) must get the best input, not none (FilterStats counts such steps).
-
-The QP is built once per team size with cvxpy parameters (DPP), so a solve only maps new
-parameter values. It is solved only where the SMC command breaks a barrier (elsewhere the
-command is already its solution), its input is kept for `period` while it stays safe, and
-a horizon no step of which breaks a barrier is rolled out by the fused kernel as before.
+Everything here is geometry, vectorised over steps and vehicles; the QP that meets the rows
+is smc.safety.qp.
 """
 
 from __future__ import annotations
 
-import logging
 import math
-import time
-import warnings
-from collections import deque
-from dataclasses import dataclass, field
 
 import numpy as np
 from matplotlib.path import Path as MplPath
@@ -51,36 +16,13 @@ from smc.domain import Region
 from smc.scenario import SafetySpec
 from smc.vehicles import Limits, Model
 
-log = logging.getLogger(__name__)
-
-# Cost of a unit (length/s) of barrier violation, against ~1 for the whole command: only a
-# state already outside the safe set needs slack (the backup answers every row otherwise);
-# then vehicles and no-fly zones come before the geofence.
-SLACK_WEIGHT = {"pair": 1e5, "no_fly": 1e5, "fence": 1e4}
 TOL = 1e-9  # a barrier row is broken if short by more than this (length/s)
-HOLD_MARGIN = 0.2  # the QP asks this much more of each row (length/s), so its input stays
-#                    safe for the next steps as the geometry moves; never more than h' >= 0
-#                    near a barrier's edge, which the backup gives
 
 
-@dataclass
-class FilterStats:
-    """What the filter did: steps looked at, QPs solved, steps where even the QP had to
-    break a barrier (slack > 0), and the time spent."""
-
-    steps: int = 0
-    solves: int = 0
-    slack_steps: int = 0
-    max_slack: float = 0.0
-    failures: int = 0
-    plans: int = 0
-    filtered_plans: int = 0
-    solve_times: deque = field(default_factory=lambda: deque(maxlen=10000))  # latest, in s
-
-
-class SafetyFilter:
-    """CBF-QP over the inputs of N vehicles: (v, omega) for the Dubins models, the velocity
-    (u_x, u_y) for the point mass (its backup is to stop: r = 0, c = p)."""
+class Barriers:
+    """The barriers of N vehicles of one model: pairs kept `min_separation` apart in 3D,
+    each vehicle inside the convex geofence and out of the no-fly polygons, all built on
+    the backup manoeuvre (clockwise at the full rate omega_b; the point mass stops)."""
 
     def __init__(self, spec: SafetySpec, region: Region, model: Model, limits: Limits,
                  dt: float, climb_rate: float):
@@ -92,7 +34,6 @@ class SafetyFilter:
         self.climb_rate = float(climb_rate)
         self.D = spec.min_separation
         self.gamma = spec.gamma
-        self.hold = max(1, int(round(spec.period / dt)))  # steps a QP's input is kept
         if self.model == Model.POINT:
             self.omega_b, self.r_max = math.inf, 0.0  # the backup: stop (r = 0, c = p)
         else:
@@ -104,19 +45,24 @@ class SafetyFilter:
         self.fence = _fence(spec, region, self.r_max + spec.margin)  # (normals, offsets)
         self.no_fly = [np.asarray(z.polygon, dtype=float) for z in spec.no_fly]
         self._no_fly_paths = [MplPath(p) for p in self.no_fly]
-        lim = limits
-        if self.model == Model.POINT:
-            self._w = np.array([1.0, 1.0]) / lim.v_max
-        else:
-            self._w = np.array([1.0 / (lim.v_max - lim.v_min), 1.0 / (lim.w_max - lim.w_min)])
-        self._qp: dict[int, tuple] = {}
-        self.stats = FilterStats()
 
-    # -- barriers ------------------------------------------------------------------------
     def n_rows(self, n: int) -> int:
         pairs = n * (n - 1) // 2 if self.D > 0 else 0
         fence = n * len(self.fence[1]) if self.fence is not None else 0
         return pairs + fence + n * len(self.no_fly)
+
+    def row_blocks(self, n: int) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """The rows of `rows` in order, in blocks of one kind ("pair", "fence" per edge,
+        "no_fly" per zone): (kind, i1, i2), the vehicles of each row (the same twice for
+        a one-vehicle row)."""
+        blocks = []
+        if self.D > 0 and n > 1:
+            a, b = np.triu_indices(n, 1)
+            blocks.append(("pair", a, b))
+        edges = len(self.fence[1]) if self.fence is not None else 0
+        for kind in ["fence"] * edges + ["no_fly"] * len(self.no_fly):
+            blocks.append((kind, np.arange(n), np.arange(n)))
+        return blocks
 
     def circles(self, p: np.ndarray, theta: np.ndarray, v0: np.ndarray):
         """The backup's loiter circles and how the inputs move them, vectorised.
@@ -228,7 +174,6 @@ class SafetyFilter:
         lhs = np.einsum("trnb,tnb->tr", A, u)
         return ~(lhs >= b - TOL).all(axis=1)  # NaN anywhere: broken, never waved through
 
-    # -- the QP --------------------------------------------------------------------------
     def backup(self, v0: np.ndarray) -> np.ndarray:
         """The backup manoeuvre's inputs (N, 2) for vehicles at speeds v0 (N,): clockwise
         at the full rate holding the speed (DUBINS2), at full speed (DUBINS1, whose circle
@@ -242,112 +187,6 @@ class SafetyFilter:
             v = np.full(len(v0), self.limits.v_max)
         return np.column_stack([v, np.full(len(v0), -self.omega_b)])
 
-    def solve(self, A: np.ndarray, b: np.ndarray, u_nom: np.ndarray, lo: np.ndarray,
-              hi: np.ndarray, u_backup: np.ndarray | None = None) -> np.ndarray:
-        """The input closest to u_nom (weighted) within [lo, hi] meeting A u >= b, rows
-        softened by a heavily weighted slack so a crowded step still gets an answer; if
-        the solver fails, u_backup (the backup manoeuvre, `backup`), else u_nom clipped.
-
-        A: (R, N, 2), b: (R,), u_nom, lo, hi: (N, 2). Returns u (N, 2)."""
-        N = u_nom.shape[0]
-        prob, par = self._problem(N)
-        i1, i2 = self._row_vehicles(N)
-        R = len(b)
-        dt = 0.0  # the solver's time (none if it is not reached)
-        ref = np.clip(u_nom if u_backup is None else u_backup, np.minimum(lo, hi), hi)
-        try:
-            C = np.concatenate([A[np.arange(R), i1], A[np.arange(R), i2]], axis=1)
-            C[i1 == i2, 2:] = 0.0  # a one-vehicle row
-            # solved for the change from a reference input (the backup), whose rows are
-            # well scaled where the absolute ones are not (DUBINS2's speed moves the circles
-            # fast)
-            room = np.einsum("rnb,nb->r", A, ref) - b  # how far the reference meets each row
-            # ask HOLD_MARGIN more, so the input stays safe for the next steps, but never
-            # more than the backup gives (it meets every row of a safe state)
-            extra = HOLD_MARGIN if u_backup is None else np.clip(room, 0.0, HOLD_MARGIN)
-            par["C"].value = C  # cvxpy refuses NaN or inf here: a failure, below
-            par["b"].value = extra - room
-            par["u_nom"].value = (u_nom - ref).ravel()
-            par["lo"].value = (np.minimum(lo, hi) - ref).ravel()
-            par["hi"].value = (hi - ref).ravel()
-            with warnings.catch_warnings():  # an inaccurate answer is checked like any other
-                warnings.simplefilter("ignore", UserWarning)
-                t0 = time.perf_counter()
-                prob.solve(solver="CLARABEL")
-                dt = time.perf_counter() - t0
-            ok = prob.status in ("optimal", "optimal_inaccurate") and \
-                np.isfinite(par["u"].value).all()
-        except Exception as e:  # a solver failure must not stop the planner
-            ok = False
-            if self.stats.failures == 0:
-                log.warning("safety QP failed (%s); flying the backup manoeuvre", e)
-        st = self.stats
-        st.solves += 1
-        st.solve_times.append(dt)
-        if not ok:
-            st.failures += 1
-            fallback = u_nom if u_backup is None else u_backup
-            return np.clip(fallback, lo, hi)
-        slack = float(par["slack"].value.max()) if len(b) else 0.0
-        if slack > 1e-6:
-            st.slack_steps += 1
-            st.max_slack = max(st.max_slack, slack)
-        return np.clip(ref + par["u"].value.reshape(N, 2), lo, hi)
-
-    def warm_up(self, n: int) -> None:
-        """Compile the QP of a team of n now (the first solve of a size canonicalises it)."""
-        if self.n_rows(n) == 0:
-            return
-        R = self.n_rows(n)
-        u = np.ones((n, 2))
-        self.solve(np.zeros((R, n, 2)), np.full(R, -1.0), u, u - 1, u + 1)
-        self.stats = FilterStats()
-
-    def _row_vehicles(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """The vehicles each barrier row of `rows` involves (the same twice for one)."""
-        return self._row_layout(n)[:2]
-
-    def _row_layout(self, n: int):
-        """Vehicles of each row (i1, i2) and its slack weight, in `rows` order."""
-        i1, i2, w = [], [], []
-        if self.D > 0 and n > 1:
-            a, b = np.triu_indices(n, 1)
-            i1.append(a)
-            i2.append(b)
-            w.append(np.full(len(a), SLACK_WEIGHT["pair"]))
-        edges = len(self.fence[1]) if self.fence is not None else 0
-        kinds = ["fence"] * edges + ["no_fly"] * len(self.no_fly)
-        for kind in kinds:
-            i1.append(np.arange(n))
-            i2.append(np.arange(n))
-            w.append(np.full(n, SLACK_WEIGHT[kind]))
-        return np.concatenate(i1), np.concatenate(i2), np.concatenate(w)
-
-    def _problem(self, n: int):
-        """The QP of a team of n, built once (DPP): each barrier row is four coefficients
-        (the inputs of its two vehicles) times those inputs, so a solve maps few values."""
-        if n not in self._qp:
-            import cvxpy as cp
-
-            i1, i2, slack_w = self._row_layout(n)
-            R = len(i1)
-            u = cp.Variable(2 * n)
-            slack = cp.Variable(R, nonneg=True)
-            par = {"C": cp.Parameter((R, 4)), "b": cp.Parameter(R),
-                   "u_nom": cp.Parameter(2 * n), "lo": cp.Parameter(2 * n),
-                   "hi": cp.Parameter(2 * n)}
-            U = cp.vstack([u[2 * i1], u[2 * i1 + 1], u[2 * i2], u[2 * i2 + 1]]).T  # (R, 4)
-            lhs = cp.sum(cp.multiply(par["C"], U), axis=1)
-            w = np.tile(self._w, n)
-            cost = cp.sum_squares(cp.multiply(w, u - par["u_nom"])) + slack_w @ slack
-            prob = cp.Problem(cp.Minimize(cost), [lhs + slack >= par["b"],
-                                                  u >= par["lo"], u <= par["hi"]])
-            assert prob.is_dcp(dpp=True)
-            par["u"], par["slack"] = u, slack
-            self._qp[n] = (prob, par)
-        return self._qp[n]
-
-    # -- altitudes -------------------------------------------------------------------------
     def altitudes(self, z0: np.ndarray, z_target: np.ndarray, t: np.ndarray):
         """Predicted altitude and climb rate of each vehicle at times t after now: straight
         to its layer at the climb-rate limit; and, per pair, whether its vertical
@@ -376,6 +215,35 @@ class SafetyFilter:
         apart = same_sign & (np.abs(gaps).min(axis=0) >= self.D)
         return z, zdot, apart
 
+
+def fence_polygon(spec: SafetySpec, region: Region) -> np.ndarray | None:
+    """The geofence's vertices (for plots and checks), or None."""
+    if spec.geofence:
+        return np.asarray(spec.geofence, dtype=float)
+    if spec.geofence_margin is not None:
+        m = spec.geofence_margin
+        x0, x1, y0, y1 = region.x_min - m, region.x_max + m, region.y_min - m, region.y_max + m
+        return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+    return None
+
+
+def min_distance_to_polygon(x, y, poly) -> np.ndarray:
+    """Signed distance (positive outside) of points to a polygon, for checks and reports."""
+    q = np.stack([np.asarray(x, float), np.asarray(y, float)], axis=-1)
+    poly = np.asarray(poly, dtype=float)
+    return _outside_distance(q, poly, MplPath(poly))[0]
+
+
+def min_pair_distance(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """The smallest 3D distance between any two vehicles at each time; arrays (T, N)."""
+    N = x.shape[1]
+    if N < 2:
+        return np.full(x.shape[0], math.inf)
+    i, j = np.triu_indices(N, 1)
+    d = np.sqrt((x[:, i] - x[:, j]) ** 2 + (y[:, i] - y[:, j]) ** 2 + (z[:, i] - z[:, j]) ** 2)
+    return d.min(axis=1)
+
+
 def _fence(spec: SafetySpec, region: Region, rho: float):
     """The convex geofence as half-planes n_e . x >= o_e (inward unit normals (E, 2),
     offsets (E,)); None without a fence. It must hold a disc of radius rho (the largest
@@ -401,17 +269,6 @@ def _fence(spec: SafetySpec, region: Region, rho: float):
     return nrm, off
 
 
-def fence_polygon(spec: SafetySpec, region: Region) -> np.ndarray | None:
-    """The geofence's vertices (for plots and checks), or None."""
-    if spec.geofence:
-        return np.asarray(spec.geofence, dtype=float)
-    if spec.geofence_margin is not None:
-        m = spec.geofence_margin
-        x0, x1, y0, y1 = region.x_min - m, region.x_max + m, region.y_min - m, region.y_max + m
-        return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
-    return None
-
-
 def _outside_distance(q: np.ndarray, poly: np.ndarray, path: MplPath):
     """Signed distance of points q (..., 2) to a polygon (positive outside) and the unit
     direction in which it grows (away from the nearest boundary point)."""
@@ -428,20 +285,3 @@ def _outside_distance(q: np.ndarray, poly: np.ndarray, path: MplPath):
     sign = np.where(inside, -1.0, 1.0)
     nrm = sign[..., None] * vec / np.maximum(d, 1e-9)[..., None]
     return sign * d, nrm
-
-
-def min_distance_to_polygon(x, y, poly) -> np.ndarray:
-    """Signed distance (positive outside) of points to a polygon, for checks and reports."""
-    q = np.stack([np.asarray(x, float), np.asarray(y, float)], axis=-1)
-    poly = np.asarray(poly, dtype=float)
-    return _outside_distance(q, poly, MplPath(poly))[0]
-
-
-def min_pair_distance(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """The smallest 3D distance between any two vehicles at each time; arrays (T, N)."""
-    N = x.shape[1]
-    if N < 2:
-        return np.full(x.shape[0], math.inf)
-    i, j = np.triu_indices(N, 1)
-    d = np.sqrt((x[:, i] - x[:, j]) ** 2 + (y[:, i] - y[:, j]) ** 2 + (z[:, i] - z[:, j]) ** 2)
-    return d.min(axis=1)
