@@ -49,13 +49,21 @@ def started(out) -> bool:
 
 
 @pytest.fixture
-def reap():
+def reap(tmp_path):
+    """Kills what a test left running, also when it failed: the launchers it started and
+    every process with its folder on the command line (the launcher's children live in
+    sessions of their own, so killing the launcher leaves them)."""
     procs = []
     yield procs
     for p in procs:
         if p.poll() is None:
             p.kill()
             p.wait()
+    for pid in children_of(tmp_path):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
 
 
 def test_run_writes_logs_log_and_files_and_export_reproduces_them(tmp_path, reap):
