@@ -17,6 +17,11 @@ A checkpoint is restored only if it is of the same process (role and id), the sa
 folder kept across missions (`/var/lib/smc/state`) never leaks one mission into the next.
 Anything else, a missing file, another mission, another format version, a torn or corrupt
 file, is one logged line and a clean start, never a crash.
+
+Where the bytes live is a store's business (`read()`, `write()`): `FileStore`, the file
+above; `MemoryStore`, an entry in a dict that outlives the process, which the in-process
+simulator owns so that a node's checkpoint survives its kill. Both go through the same
+encoding, CRC and validation in `Checkpoints`.
 """
 
 from __future__ import annotations
@@ -49,8 +54,10 @@ class Restored:
 
 
 class Checkpoints:
-    """The checkpoint file of one service process in one mission.
+    """The checkpoint of one service process in one mission.
 
+    `folder` is the state folder (the file `<folder>/<name>.ckpt`), or a dict of bytes by
+    name that outlives the process (the in-process simulator's: a `MemoryStore`).
     `run` identifies the mission's run (the announced start, set by the node at the go);
     until it is set nothing is saved or restored. `restarts` counts this process's
     restarts in the run: 0 until a checkpoint is restored, then one more than it said
@@ -59,18 +66,23 @@ class Checkpoints:
 
     def __init__(self, folder, name: str, role: str, mission: str,
                  log: logging.Logger | None = None, fsync: bool = False):
-        self.folder = Path(folder)
-        self.path = self.folder / f"{name}.ckpt"
+        self.store: FileStore | MemoryStore = (
+            MemoryStore(folder, name) if isinstance(folder, dict)
+            else FileStore(Path(folder) / f"{name}.ckpt", fsync))
         self.role = role
         self.mission = mission
         self.run: float | None = None
         self.restarts = 0
         self.log = log or logging.getLogger(f"smc.runtime.checkpoint.{name}")
-        self.fsync = fsync
         self.saved = 0  # checkpoints written by this process
         self._warned = False
         self._enc = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
         self._dec = msgspec.msgpack.Decoder(ext_hook=_ext_hook)
+
+    @property
+    def path(self) -> Path | None:
+        """The checkpoint file (None in memory)."""
+        return self.store.path if isinstance(self.store, FileStore) else None
 
     def save(self, t: float, data: dict[str, Any]) -> bool:
         """Write the checkpoint atomically; False (and a warning) if it could not be."""
@@ -79,12 +91,11 @@ class Checkpoints:
         body = self._enc.encode({"role": self.role, "mission": self.mission, "run": self.run,
                                  "t": float(t), "restarts": self.restarts, "data": data})
         try:
-            self.folder.mkdir(parents=True, exist_ok=True)
-            write_atomic(self.path, _HEADER.pack(MAGIC, zlib.crc32(body)) + body, self.fsync)
+            self.store.write(_HEADER.pack(MAGIC, zlib.crc32(body)) + body)
         except OSError as e:
             if not self._warned:  # say it once, then keep trying quietly
                 self.log.warning("cannot write checkpoint %s: %s (the service runs on, "
-                                 "a restart would start clean)", self.path, e)
+                                 "a restart would start clean)", self.store.where, e)
                 self._warned = True
             return False
         self.saved += 1
@@ -94,21 +105,22 @@ class Checkpoints:
         """This process's checkpoint of this run, or None (logged) for a clean start."""
         if self.run is None:
             return None
+        where = self.store.where
         try:
-            raw = self.path.read_bytes()
-        except FileNotFoundError:
-            return None
+            raw = self.store.read()
         except OSError as e:
-            self.log.warning("cannot read checkpoint %s (%s): clean start", self.path, e)
+            self.log.warning("cannot read checkpoint %s (%s): clean start", where, e)
+            return None
+        if raw is None:
             return None
         why, env = self._parse(raw)
         if env is None:
-            self.log.warning("checkpoint %s %s: clean start", self.path, why)
+            self.log.warning("checkpoint %s %s: clean start", where, why)
             return None
         if (env.get("role"), env.get("mission"), env.get("run")) != \
                 (self.role, self.mission, self.run):
             self.log.info("checkpoint %s is of another mission or run (%s %s, start %s): "
-                          "clean start", self.path, env.get("role"), env.get("mission"),
+                          "clean start", where, env.get("role"), env.get("mission"),
                           env.get("run"))
             return None
         self.restarts = env["restarts"] + 1
@@ -134,6 +146,43 @@ class Checkpoints:
                 or not isinstance(env.get("restarts"), int):
             return "has an unexpected layout", None
         return "", env
+
+
+class FileStore:
+    """A checkpoint file, replaced atomically (`write_atomic`)."""
+
+    def __init__(self, path: Path, fsync: bool = False):
+        self.path = path
+        self.fsync = fsync
+        self.where = str(path)
+
+    def read(self) -> bytes | None:
+        """The file's bytes, None if there is none (OSError if it cannot be read)."""
+        try:
+            return self.path.read_bytes()
+        except FileNotFoundError:
+            return None
+
+    def write(self, data: bytes) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        write_atomic(self.path, data, self.fsync)
+
+
+class MemoryStore:
+    """A checkpoint as bytes under its name in `blobs`, a dict that outlives the process
+    (the in-process simulator's), so that it survives the process's kill. A write replaces
+    the entry whole, as the file's rename does."""
+
+    def __init__(self, blobs: dict[str, bytes], name: str):
+        self.blobs = blobs
+        self.name = name
+        self.where = f"memory:{name}"
+
+    def read(self) -> bytes | None:
+        return self.blobs.get(self.name)
+
+    def write(self, data: bytes) -> None:
+        self.blobs[self.name] = data
 
 
 def write_atomic(path: Path, data: bytes, fsync: bool = True) -> None:
