@@ -4,8 +4,9 @@ A service declares its subscriptions in __init__, and its timers in start(), whi
 transport calls at mission time 0 (DESIGN.md: subscribers first, then the liveliness token,
 then the go from the launcher); a process (re)started after mission time 0 gets start()
 at once. A service with state worth keeping restores it in start() (`Context.restore`) and
-saves it as it goes (`Context.checkpoint`); both do nothing without a state folder
-(`smc service --state DIR`), as in the in-process simulator.
+saves it as it goes (`Context.checkpoint`): into a file with a state folder (`smc service
+--state DIR`), into memory in the in-process simulator when it may restart a node
+(smc.app.simulated), the same checkpoint either way; both do nothing without one.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ class Context:
     ident: int = 0
     options: dict = field(default_factory=dict)  # service-specific (e.g. the recorder's path)
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("smc"))
-    state: Checkpoints | None = None  # this process's checkpoint file, if it has a folder
+    state: Checkpoints | None = None  # this process's checkpoint (file or memory), if any
 
     def rng(self, role: str) -> np.random.Generator:
         """A generator seeded by (mission seed, role, id): reproducible and independent.
