@@ -1,34 +1,23 @@
-"""Kill (SIGKILL) and restart every kind of service mid-mission, over Zenoh.
+"""Checkpoint files, log segments and the tracker's state (units, no processes), and one
+smoke test of a restart of real processes over Zenoh.
 
-One mission of real processes (router + 8 services, `search` with 2 vehicles at x20):
-vehicle-sim-1, atr-sensor-0, fusion, coordinator and recorder are killed in turn, each
-restarted about a second of wall time later (`Mission.restart`), and the mission is flown
-to its end with every process watched. The tests below then check each recovery from the
-log (every segment of it), the processes' own logs and the files. Unit tests of the
-checkpoint files, the tracker's state and the log segments come first (no processes).
+What each kind of restart keeps and loses is asserted exactly in test_restarts.py, in
+process and from a seed; here a SIGKILLed coordinator, respawned mid-mission, rejoins from
+its checkpoint file and the mission flies on. Timeouts are hang guards only: how long a
+respawned process takes to rejoin is a figure of `make bench`, not an assertion.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 import re
-import time
 
 import numpy as np
 import pytest
 
 from smc import scenario as scenarios
-from smc.app.export import export_mcap
 from smc.launch import launcher
-from smc.messages import (
-    Look,
-    MissionStatus,
-    TargetBeliefs,
-    TrajectoryCommand,
-    TruePose,
-    VehicleState,
-)
+from smc.messages import MissionStatus, TrajectoryCommand, VehicleState
 from smc.mission import Mission as MissionModel
 from smc.runtime import checkpoint
 from smc.runtime.checkpoint import Checkpoints
@@ -36,19 +25,6 @@ from smc.runtime.service import Context
 from smc_services.fusion import tracker_for
 from smc_services.recorder import mcap_log
 from smc_services.recorder.mcap_log import read_log, read_mcap
-
-SPEED = 20.0
-DOWN_WALL = 1.0  # s of wall time between a kill and its restart
-FIRST_KILL = 50.0  # mission s: tracks, commands and states in steady flow by then
-SETTLE = 40.0  # mission s flown after a restart is up, before the next kill
-ORDER = ["vehicle-sim-1", "atr-sensor-0", "fusion", "coordinator", "recorder"]
-STATE_PERIOD = 0.1  # s: [vehicle_sim] state_rate 10 Hz
-# mission s from a restarted process's token to its first work: its start (a query for the
-# mission start, gc.freeze: ~0.1-0.2 s of wall time, more on a loaded machine), then a
-# timer period (looks: 1 s)
-JOIN = 10.0
-REPLAN_PERIOD = 1.0  # s: [mission] replan_period
-IN_FLIGHT = 0.02  # wall s a message may be between its publisher and the recorder's file
 
 
 # -- checkpoint files ---------------------------------------------------------------------------
@@ -205,221 +181,39 @@ def test_a_log_is_readable_record_by_record_and_whole_at_a_clean_close(tmp_path)
     assert len(read_log(tmp_path)[1]) == 51
 
 
-# -- kill and restart every service over Zenoh ---------------------------------------------------
-class Flown:
-    """What the mission with the faults left: times, logs, the whole record."""
-
-    def __init__(self):
-        self.kills: dict[str, float] = {}  # name -> mission time of the SIGKILL
-        self.restarts: dict[str, float] = {}  # name -> mission time of the respawn
-        self.alive: dict[str, float] = {}  # name -> mission time its token was up again
-        self.rejoin_wall: dict[str, float] = {}  # name -> wall s from respawn to alive
-        self.end = 0.0
-        self.out = None
-        self.messages: list = []
-        self.logs: dict[str, str] = {}
-        self.returncodes: dict[str, int] = {}
-        self.wall = 0.0
-        self.scenario = None
-
-    def of(self, kind, after=-math.inf, before=math.inf, **match):
-        """Recorded messages of a kind with after < t < before (a command's t: issued)."""
-        when = (lambda m: m.issued) if kind is TrajectoryCommand else (lambda m: m.t)
-        return [m for _, _, m in self.messages if isinstance(m, kind)
-                and after < when(m) < before
-                and all(getattr(m, k) == v for k, v in match.items())]
-
-
-@pytest.fixture(scope="module")
-def flown(tmp_path_factory):
-    f = Flown()
-    f.out = tmp_path_factory.mktemp("faults")
-    wall = time.monotonic()
-    sc = scenarios.load("search")
-    m = launcher.ProcessMission(sc, f.out, vehicles=2, speed=SPEED, mission="faults")  # T_f: 600 s
-    try:
-        m.bring_up(timeout=90)
+# -- a restart over Zenoh --------------------------------------------------------------------------
+@pytest.mark.zenoh
+def test_a_killed_coordinator_respawns_from_its_checkpoint_file_and_the_mission_flies_on(
+        tmp_path):
+    sc = scenarios.load("bimodal")
+    kill_at, end = 20.0, 45.0  # mission s; at x10
+    with launcher.ProcessMission(sc, tmp_path, vehicles=2, speed=10.0, duration=end,
+                                 mission="restart") as m:
+        m.bring_up(timeout=120)
         m.start_mission()
-        t = FIRST_KILL
-        for name in ORDER:
-            m.fly_until(t)
-            f.kills[name] = m.kill(name)
-            m.fly_until(f.kills[name] + SPEED * DOWN_WALL)
-            w = time.monotonic()
-            f.restarts[name] = m.restart(name, timeout=60)
-            f.rejoin_wall[name] = time.monotonic() - w
-            f.alive[name] = m.mission_time()
-            t = f.alive[name] + SETTLE
-        f.end = max(t, m.launch.duration)  # to the end of the mission (the faults take ~500 s)
-        m.fly_until(f.end, check=True)  # no LaunchError: every process, restarted too, alive
-    finally:
-        m.close()
-        f.returncodes = {p.name: p.popen.returncode for p in m.launch.procs.values()}
-        still = [n for n, rc in f.returncodes.items() if rc is None]
-        assert not still, f"processes left running: {still}"
-    f.scenario = m.scenario
-    f.logs = {n: p.log.read_text() for n, p in m.launch.procs.items()}
-    _, f.messages = read_log(m.launch.mcap)
-    f.wall = time.monotonic() - wall
-    _, old = read_mcap(m.launch.mcap)
-    lost = f.kills["recorder"] - max(t for t, _, _ in old)
-    print(f"\nfaults mission: {f.end:.0f} mission s in {f.wall:.1f} s wall; restart to "
-          f"alive: " + ", ".join(f"{n} {s:.2f} s" for n, s in f.rejoin_wall.items())
-          + f"; recorder kill: last record {1000 * lost / SPEED:.1f} ms of wall time before")
-    return f
-
-
-def test_every_process_stopped_cleanly_after_the_faults(flown):
-    assert flown.returncodes == {n: 0 for n in flown.returncodes}, flown.returncodes
-    for name in ORDER:
-        assert f"--- restart 1 of {name} ---" in flown.logs[name]
-        assert "Traceback" not in flown.logs[name], flown.logs[name][-2000:]
-    # the restarted services came back while the mission ran, in well under its time
-    assert all(s < 15.0 for s in flown.rejoin_wall.values()), flown.rejoin_wall
-
-
-def test_a_restarted_vehicle_rejoins_where_it_was(flown):
-    name, v = "vehicle-sim-1", 1
-    t_kill, t_back = flown.kills[name], flown.alive[name]
-    status = flown.of(MissionStatus, after=t_kill)
-    assert [s for s in status if s.t < flown.restarts[name] and s.live == [0]], \
-        "the coordinator never dropped the killed vehicle"
-    rejoined = [s.t for s in status if s.t > t_back - 1.0 and s.live == [0, 1]]
-    assert rejoined and rejoined[0] <= t_back + JOIN, (t_back, rejoined[:3])
-    cmds = flown.of(TrajectoryCommand, after=t_back, vehicle=v)
-    assert len(cmds) > 10 and cmds[0].issued <= t_back + JOIN
-    assert [s for s in flown.of(VehicleState, after=t_back + 5.0, vehicle=v)
-            if s.mode == "tracking"], "never tracking its commands again"
-    # it resumed from its checkpoint: a state it really had just before the kill ...
-    found = re.search(r"vehicle 1: restored from its checkpoint at t=([\d.]+) "
-                      r"\(x=([-\d.]+), y=([-\d.]+)", flown.logs[name])
-    assert found, flown.logs[name][-1500:]
-    t_ck, x_ck, y_ck = map(float, found.groups())
-    assert t_kill - 1.0 - 2 * STATE_PERIOD <= t_ck <= t_kill
-    before = {round(p.t, 3): p for p in flown.of(TruePose, before=t_kill + 1.0, vehicle=v)}
-    p_ck = before[round(t_ck, 3)]
-    assert abs(p_ck.x - x_ck) < 2e-3 and abs(p_ck.y - y_ck) < 2e-3
-    # ... and flew on from there (continuous, within reach), not from its start pose
-    after = flown.of(TruePose, after=flown.restarts[name], vehicle=v)
-    first = after[0]
-    spec = flown.scenario.vehicle_sim
-    reach = (spec.speed_max + spec.wind_speed + 4 * spec.gust_sigma) * (first.t - t_ck)
-    assert math.hypot(first.x - p_ck.x, first.y - p_ck.y) <= reach
-    start = flown.of(TruePose, vehicle=v)[0]
-    assert start.t < 1.0
-    assert math.hypot(first.x - start.x, first.y - start.y) > 1.0, "back at its start pose"
-    assert abs(first.z - p_ck.z) < 5.0  # still at its layer
-
-
-def test_a_restarted_sensor_looks_again(flown):
-    name, v = "atr-sensor-0", 0
-    t_kill, t_back = flown.kills[name], flown.alive[name]
-    before = flown.of(Look, before=t_kill + 0.01, vehicle=v)
-    down = flown.of(Look, after=t_kill + 1.5, before=flown.restarts[name], vehicle=v)
-    after = flown.of(Look, after=flown.restarts[name], vehicle=v)
-    assert before and not down, "the sensor was not down"
-    assert after and after[0].t <= t_back + JOIN
-    assert after[-1].t > flown.end - 3.0
-    steady = [a for a in after if a.t < flown.kills["fusion"]]  # 1 Hz, all recorded
-    assert len(steady) >= 0.8 * (flown.kills["fusion"] - t_back)
-    assert after[0].seq > before[-1].seq  # its looks go on counting, not from 0
-    seqs = [a.seq for a in flown.of(Look, vehicle=v)]
-    first_copies = [q for k, q in enumerate(seqs) if q not in seqs[:k]]  # looks are repeated
-    assert all(b > a for a, b in zip(first_copies, first_copies[1:], strict=False))
-    assert "sensor 0: restart 1" in flown.logs[name]
-
-
-def test_a_restarted_fusion_restores_its_tracks(flown):
-    name = "fusion"
-    t_kill = flown.kills[name]
-    last = flown.of(TargetBeliefs, before=t_kill)[-1]
-    first = flown.of(TargetBeliefs, after=flown.restarts[name])[0]
-    assert last.tracks, "no tracks before the kill: nothing was tested"
-    assert first.seq > last.seq
-    assert [b.track for b in first.tracks] == [b.track for b in last.tracks]
-    for a, b in zip(last.tracks, first.tracks, strict=True):
-        assert (a.x, a.y, a.cov, a.p_detect, a.p_adversarial, a.status) == \
-            (b.x, b.y, b.cov, b.p_detect, b.p_adversarial, b.status)
-    # and it goes on: new evidence after the restart changes the beliefs again
-    later = flown.of(TargetBeliefs, after=first.t)
-    assert later and max(b.seq for b in later) > first.seq
-    # nothing out of turn on the bus: one sequence of beliefs over the whole mission
-    # (fusion sends its last beliefs again, unchanged and with their seq, when idle)
-    msgs = flown.of(TargetBeliefs)
-    assert all(b.seq > a.seq or b == a for a, b in zip(msgs, msgs[1:], strict=False))
-
-
-def test_a_restarted_coordinator_goes_on_from_its_coverage_state(flown):
-    name = "coordinator"
-    t_kill, t_back = flown.kills[name], flown.alive[name]
-    timeout = flown.scenario.vehicle_sim.command_timeout
-    down = [s for s in flown.of(VehicleState, after=t_kill + timeout + 1.0,
-                                before=flown.restarts[name])]
-    assert {s.vehicle for s in down} == {0, 1}
-    assert {s.mode for s in down} == {"loiter"}, {s.mode for s in down}
-    status = flown.of(MissionStatus)
-    before = [s for s in status if s.t < t_kill and s.phi is not None]
-    after = [s for s in status if s.t > flown.restarts[name]]
-    p0, p1 = before[-1].phi, after[0].phi
-    # the restored state is the one of the last replan before the kill (checkpointed with
-    # it) ...
-    found = re.search(r"restored the coverage state of t=([\d.]+) .* phi ([\d.e+-]+),",
-                      flown.logs[name])
-    assert found, flown.logs[name][-1500:]
-    t_ck, phi_ck = map(float, found.groups())
-    assert t_kill - 2 * REPLAN_PERIOD <= t_ck <= t_kill
-    assert abs(phi_ck - p0) <= 0.02 * p0, (phi_ck, p0)
-    # ... and the status goes on from it: the replan count (a fresh coordinator: 0) and a
-    # finite phi. Its value is not compared with p0: at its first replan the search prior
-    # adapts to the beliefs that changed while the coordinator was down (a new tentative
-    # track took phi from 0.017 to 0.19 once), so the restored value is checked above.
-    assert after[0].replans >= before[-1].replans
-    assert p1 is not None
-    cmds_before = flown.of(TrajectoryCommand, before=t_kill + 0.01)
-    cmds_after = flown.of(TrajectoryCommand, after=flown.restarts[name])
-    assert {c.vehicle for c in cmds_after} == {0, 1}
-    assert cmds_after[0].issued <= t_back + JOIN
-    assert min(c.seq for c in cmds_after) > max(c.seq for c in cmds_before)
-    for v in (0, 1):  # one sequence of commands per vehicle over the whole mission
-        seqs = [c.seq for c in flown.of(TrajectoryCommand, vehicle=v)]
-        assert all(b > a for a, b in zip(seqs, seqs[1:], strict=False))
-    for v in (0, 1):
-        assert [s for s in flown.of(VehicleState, after=t_back + 5.0, vehicle=v)
-                if s.mode == "tracking"], f"vehicle {v} never tracking again"
-
-
-def test_a_restarted_recorder_keeps_the_log_and_adds_a_segment(flown, tmp_path):
-    name = "recorder"
-    t_kill = flown.kills[name]
-    old, new = flown.out / "mission.mcap", flown.out / "mission.1.mcap"
-    assert mcap_log.log_segments(old) == [old, new]
-    _, first = read_mcap(old)
-    _, second = read_mcap(new)
-    # nothing the recorder had handled is lost at the SIGKILL (it writes through): the last
-    # state in the old segment is within one state period of the kill, plus what was still
-    # on its way (0.4-4 ms of wall time seen). Buffered (as before: flushed every 0.5 s of
-    # wall time) a kill lost 70-500 ms.
-    for v in (0, 1):
-        last_state = max(m.t for _, _, m in first if isinstance(m, VehicleState)
-                         and m.vehicle == v)
-        assert t_kill - last_state <= STATE_PERIOD + IN_FLIGHT * SPEED, (v, t_kill, last_state)
-    assert {type(m).__name__ for _, _, m in first} >= {
-        "MissionStart", "VehicleState", "TruePose", "TrajectoryCommand", "Look",
-        "TargetBeliefs", "MissionStatus"}
-    # the new segment goes on from the restart to the end, stamped in mission time
-    assert min(t for t, _, _ in second) >= flown.restarts[name]
-    states = [m.t for _, _, m in second if isinstance(m, VehicleState)]
-    assert min(states) <= flown.alive[name] + JOIN and max(states) > flown.end - 2.0
-    # the export reads both: the trajectory has no gap but the recorder's down time
-    assert len(flown.messages) == len(first) + len(second)
-    export_mcap(old, tmp_path)
-    table = np.loadtxt(tmp_path / "trajectory.csv", delimiter=",", skiprows=1)
-    for v in (0, 1):
-        t = table[table[:, 1] == v, 0]
-        t = t[t > t_kill - 20.0]  # since before this kill (the earlier faults apart)
-        gaps = np.diff(t)
-        k = int(np.argmax(gaps))
-        assert t[k] >= t_kill - STATE_PERIOD - IN_FLIGHT * SPEED
-        assert t[k + 1] <= flown.alive[name] + JOIN
-        assert np.sort(gaps)[-2] < 1.0  # and no other gap
-        assert t[-1] > flown.end - 2.0
+        m.fly_until(kill_at)
+        t_kill = m.kill("coordinator")
+        t_respawn = m.restart("coordinator", timeout=120)
+        m.fly_until(max(end, m.mission_time() + 10.0), check=True)  # every process alive
+    returncodes = {p.name: p.popen.returncode for p in m.launch.procs.values()}
+    log = m.launch.procs["coordinator"].log.read_text()
+    _, messages = read_log(m.launch.mcap)
+    assert returncodes == {n: 0 for n in returncodes}, returncodes
+    assert "--- restart 1 of coordinator ---" in log and "Traceback" not in log, log[-2000:]
+    assert (tmp_path / "state" / "coordinator.ckpt").is_file()
+    found = re.search(r"restored the coverage state of t=([\d.]+) .*: phi [\d.e+-]+, "
+                      r"(\d+) replans", log)
+    assert found, log[-2000:]
+    t_ck, replans_ck = float(found[1]), int(found[2])
+    status = [msg for _, _, msg in messages if isinstance(msg, MissionStatus)]
+    before = [s for s in status if s.t < t_kill]
+    after = [s for s in status if s.t > t_respawn]
+    assert before and after, "no status on one side of the restart"
+    assert t_ck <= t_kill
+    assert after[0].replans >= replans_ck > 0  # goes on counting: not a fresh coordinator
+    cmds = [msg for _, _, msg in messages if isinstance(msg, TrajectoryCommand)]
+    seq_before = max(c.seq for c in cmds if c.issued < t_kill)
+    assert {c.vehicle for c in cmds if c.issued > t_respawn} == {0, 1}
+    assert min(c.seq for c in cmds if c.issued > t_respawn) > seq_before
+    assert [msg for _, _, msg in messages if isinstance(msg, VehicleState)
+            and msg.t > t_respawn and msg.mode == "tracking"], "never tracking again"

@@ -169,6 +169,38 @@ def run_rtf(vehicles: int = 4, duration: float = 600.0, speed: float = 50.0) -> 
             "states_expected": int(duration * 10) + 1, "tracking_p99": p99}
 
 
+def restarts(speed: float = 20.0) -> dict:
+    """Over Zenoh (`search`, 2 vehicles, x20): each service SIGKILLed in turn and respawned
+    a second of wall time later. Wall s from the respawn to its liveliness token, per
+    service; and how much older than the recorder's kill (ms of wall time) the last record
+    of the killed log segment was."""
+    from pathlib import Path
+    from tempfile import TemporaryDirectory
+
+    from smc import scenario
+    from smc.launch import launcher
+    from smc_services.recorder.mcap_log import read_mcap
+
+    rejoin: dict[str, float] = {}
+    with TemporaryDirectory() as d:
+        with launcher.ProcessMission(scenario.load("search"), Path(d), vehicles=2,
+                                     speed=speed, mission="bench") as m:
+            m.bring_up()
+            m.start_mission()
+            t = 30.0
+            for name in ("vehicle-sim-1", "atr-sensor-0", "fusion", "coordinator", "recorder"):
+                m.fly_until(t)
+                t_kill = m.kill(name)
+                time.sleep(1.0)
+                w = time.perf_counter()
+                m.restart(name, timeout=60)
+                rejoin[name] = time.perf_counter() - w
+                t = m.mission_time() + 20.0
+        _, first = read_mcap(m.launch.mcap)  # the killed recorder's segment
+    lost = t_kill - max(t for t, _, _ in first)
+    return {"rejoin": rejoin, "recorder_lost_ms": 1e3 * lost / speed}
+
+
 def command_latency(n: int = 300, rate: float = 50.0) -> tuple[float, float]:
     """Coordinator publish to vehicle receipt over Zenoh through a router, on loopback:
     a real-size trajectory command, decoded on the receiver's event loop. (median, p99) ms."""
@@ -322,6 +354,11 @@ def main(argv: list[str] | None = None) -> int:
               f"states per vehicle {r['states']}/{r['states_expected']}, tracking p99 "
               f"{r['tracking_p99']:.2f}: {'kept up' if kept else 'fell behind'}; "
               f"goal 50x: {'met' if kept and speed >= 50 else 'not met'}")
+    r = restarts()
+    print("restart over Zenoh (search, 2 vehicles, x20; SIGKILL, respawn 1 s later): "
+          "respawn to alive " + ", ".join(f"{n} {s:.2f} s" for n, s in r["rejoin"].items())
+          + f"; at the recorder's kill its last record was {r['recorder_lost_ms']:.1f} ms "
+          "of wall time older")
     return 0
 
 
