@@ -212,4 +212,6 @@ def test_a_command_already_over_never_replaces_the_active_one():
     sim.run_until(10.0)
     ground.publish(keys.command(0), line_command(1.0, 0.0, 0.0, seq=999))  # t in [1, 6]
     sim.run_until(12.0)
-    assert vs.rejected == 1 and states[-1].mode == "tracking"
+    # turned away at the vehicle's gate (smc.gates), counted there
+    assert vs.ctx.rejections.by_reason() == {"TrajectoryCommand: too old": 1}
+    assert states[-1].mode == "tracking"

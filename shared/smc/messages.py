@@ -150,10 +150,24 @@ class MissionStart(_Message, tag="mission_start/1"):
     duration: NonNeg
 
 
+Count = Annotated[int, Meta(ge=0)]
+
+
+class Health(_Message, tag="health/1"):
+    """What a service turned away (decoding failures, plausibility gates), published when
+    its counts change, at most once a second: counts per "Kind: reason" and per key."""
+
+    role: Annotated[str, Meta(max_length=64)]
+    ident: Id
+    t: Time
+    rejected: Annotated[dict[str, Count], Meta(max_length=256)]
+    keys: Annotated[dict[str, Count], Meta(max_length=256)] = {}
+
+
 ALL_TYPES = (VehicleState, TruePose, TrajectoryCommand, Look, TargetBeliefs, MissionStatus,
-             MissionStart)
+             MissionStart, Health)
 Message = (VehicleState | TruePose | TrajectoryCommand | Look | TargetBeliefs | MissionStatus
-           | MissionStart)
+           | MissionStart | Health)
 
 ENCODING = "application/x-msgpack"
 

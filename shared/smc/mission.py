@@ -16,6 +16,7 @@ from smc import prior as priors
 from smc.altitude import assign_layers, layer_count
 from smc.basis import Basis
 from smc.domain import Grid, Region
+from smc.geofence import ConvexFence
 from smc.scenario import Scenario, ScenarioError
 from smc.vehicles import Limits, Model, TeamState
 
@@ -53,6 +54,21 @@ class Mission:
         from smc.safety import fence_polygon
 
         return fence_polygon(self.scenario.safety, self.region)
+
+    @property
+    def vehicle_fence(self) -> ConvexFence:
+        """The fence every vehicle keeps whatever it is told (smc.gates): the [safety]
+        geofence, or the region grown by [trust] fence_margin (default: two turning radii,
+        room to turn back from anywhere in the region)."""
+        poly = self.fence
+        if poly is not None:
+            return ConvexFence.from_vertices(poly)
+        margin = self.scenario.trust.fence_margin
+        if margin is None:
+            margin = 2 * self.limits.v_max / max(abs(self.limits.w_min), abs(self.limits.w_max))
+        r = self.region
+        return ConvexFence.rectangle(r.x_min - margin, r.x_max + margin, r.y_min - margin,
+                                     r.y_max + margin)
 
     @property
     def shared_layers(self) -> bool:

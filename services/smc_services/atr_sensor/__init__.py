@@ -40,7 +40,8 @@ class AtrSensor(Service):
         self.stale = max(0.5, 3.0 / m.scenario.vehicle_sim.state_rate)  # s without a pose
         self.seq = 0
         self.recent: deque[Look] = deque(maxlen=self.spec.repeats)  # sent again next look
-        ctx.bus.subscribe(ctx.keys.truth(ctx.ident), TruePose, self.on_pose)
+        ctx.bus.subscribe(ctx.keys.truth(ctx.ident), TruePose,
+                          self.gated(ctx.gates.state, self.on_pose))
 
     def start(self) -> None:
         r = self.ctx.restore()
@@ -56,6 +57,7 @@ class AtrSensor(Service):
             self.pose = pose
 
     def look(self) -> None:
+        self.report_health()
         p = self.pose
         if p is None or p.z <= 0.0:  # no pose yet, or on the ground
             return

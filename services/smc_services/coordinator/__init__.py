@@ -75,8 +75,9 @@ class Coordinator(Service):
         self.reports = ReportOrder(m.scenario.coordinator.reorder_window, MAX_SAMPLE_GAP)
         self._every = max(1, int(round(1.0 / (COMMAND_RATE * m.dt))))
         k = ctx.keys
-        ctx.bus.subscribe(k.state(), VehicleState, self.on_state)
-        ctx.bus.subscribe(k.targets(), TargetBeliefs, self.on_beliefs)
+        ctx.bus.subscribe(k.state(), VehicleState, self.gated(ctx.gates.state, self.on_state))
+        ctx.bus.subscribe(k.targets(), TargetBeliefs,
+                          self.gated(ctx.gates.beliefs, self.on_beliefs))
         ctx.bus.watch_alive(k.alive("vehicle-sim"), self.on_alive)
 
     def start(self) -> None:
@@ -190,6 +191,7 @@ class Coordinator(Service):
             altitudes=[self._layer(i) for i in sorted(self.live)], replans=self.replans))
         if self.ctx.state is not None:
             self._checkpoint()
+        self.report_health()
 
     def _plan_and_command(self, ids: list[int], now: float) -> None:
         sts = [self.latest[i] for i in ids]

@@ -58,7 +58,7 @@ class Fusion(Service):
         self.seen: dict[int, deque[int]] = {}
         self._keep = 4 * (ctx.mission.scenario.sensor.repeats + 1) + 8
         self.duplicates = 0
-        ctx.bus.subscribe(ctx.keys.look(), Look, self.on_look)
+        ctx.bus.subscribe(ctx.keys.look(), Look, self.gated(ctx.gates.look, self.on_look))
 
     def start(self) -> None:
         self._restore()
@@ -69,6 +69,7 @@ class Fusion(Service):
         self.ctx.clock.every(REPEAT_PERIOD, self._repeat)
 
     def _repeat(self) -> None:
+        self.report_health()
         if self._last is not None and self.ctx.clock.now() - self._last.t >= REPEAT_PERIOD:
             self.ctx.bus.publish(self.ctx.keys.targets(), self._last)
 

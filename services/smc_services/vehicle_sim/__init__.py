@@ -74,7 +74,14 @@ class VehicleSim(Service):
         self._started = False
         ap.fly(s.copy(), 1, 0.01, 0.0, ap.HOLD_VELOCITY, *(self._empty,) * 7, 0.0, 0.0, 0.0,
                0.0, 0.0, 0.0, np.zeros((1, 2)), self.params)  # load the kernel now
-        ctx.bus.subscribe(ctx.keys.command(i), TrajectoryCommand, self.on_command)
+        # its own fence, which no command can leave: a command that would is refused (the
+        # gate), and it loiters no closer than a turning radius to the fence's edge
+        self.fence = ctx.gates.fence
+        self.inner = self.fence.grown(-min(m.limits.v_max / max(abs(m.limits.w_min),
+                                                                abs(m.limits.w_max)),
+                                           _inradius(self.fence)))
+        ctx.bus.subscribe(ctx.keys.command(i), TrajectoryCommand,
+                          self.gated(ctx.gates.command, self.on_command))
 
     # -- interface -----------------------------------------------------------------------
     def start(self) -> None:
@@ -93,9 +100,12 @@ class VehicleSim(Service):
         if not self._started:  # a restarted simulator hears commands before its clock runs
             return
         now = self.ctx.clock.now()
-        if cmd.vehicle != self.ctx.ident or cmd.t[-1] < now or cmd.issued <= self.last_issued:
-            # another vehicle's, already over, or older than one we have (a reordering
-            # network): it never replaces the command in effect
+        if cmd.vehicle != self.ctx.ident:
+            self.ctx.rejections("TrajectoryCommand", key, "for another vehicle")
+            return
+        if cmd.issued <= self.last_issued:
+            # older than one we have (a reordering network): it never replaces the command
+            # in effect (the gate turned away those stamped in the future, which would latch)
             self.rejected += 1
             return
         self.last_issued = cmd.issued
@@ -106,6 +116,7 @@ class VehicleSim(Service):
     def tick(self) -> None:
         self._advance(self.ctx.clock.now())
         self._publish()
+        self.report_health()
         if self.t - self._saved_t >= CHECKPOINT_PERIOD:
             self._checkpoint()
 
@@ -204,12 +215,12 @@ class VehicleSim(Service):
             fresh = since <= self.spec.command_timeout
             if self.active is not None and fresh and t <= self.active[0][-1]:
                 mode = "tracking"
-            elif self.active is None and fresh:
+            elif self.active is None and fresh and self.inner.contains(s[ap.X], s[ap.Y]):
                 mode = "waiting"  # no command in effect yet: keep flying as we are
             else:
                 mode = "loiter"
         if mode == "loiter" and prev != "loiter":
-            self.hold = (s[ap.X], s[ap.Y])
+            self.hold = self._inside(s[ap.X], s[ap.Y])
             self.ctx.log.info("vehicle %d: no fresh command, loitering at (%.1f, %.1f)",
                               self.ctx.ident, *self.hold)
         if mode == "rtl" and prev != "rtl":
@@ -238,6 +249,28 @@ class VehicleSim(Service):
             heading=math.remainder(heading + spec.noise_heading * n[3], math.tau),
             speed=max(0.0, speed + spec.noise_velocity * n[4]), turn_rate=turn, vz=s[ap.VZ],
             mode=self.mode))
+
+
+    def _inside(self, x: float, y: float) -> tuple[float, float]:
+        """Where to loiter from (x, y): there, or if that is too near the fence or beyond
+        it, the nearest point towards the fence's centre that is not."""
+        if self.inner.contains(x, y):
+            return (x, y)
+        cx, cy = self.fence.vertices.mean(axis=0)  # inside a convex fence
+        lo, hi = 0.0, 1.0  # fraction of the way to the centre: hi inside, lo not
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if self.inner.contains(x + mid * (cx - x), y + mid * (cy - y)):
+                hi = mid
+            else:
+                lo = mid
+        return (float(x + hi * (cx - x)), float(y + hi * (cy - y)))
+
+
+def _inradius(fence) -> float:
+    """A lower bound of how far the fence's vertex centroid is from its edges."""
+    c = fence.vertices.mean(axis=0)
+    return float(max(0.0, -fence.outside(c[0], c[1])) * 0.9)
 
 
 def _reference(arrays) -> tuple:

@@ -20,6 +20,7 @@ from smc.app import plots, records
 from smc.coverage import MAX_SAMPLE_GAP, CoverageState
 from smc.dynamics import wrap
 from smc.messages import (
+    Health,
     MissionStatus,
     TargetBeliefs,
     TrajectoryCommand,
@@ -27,6 +28,7 @@ from smc.messages import (
     VehicleState,
 )
 from smc.mission import Mission
+from smc.runtime import roles
 from smc.targets import ground_truth
 from smc_services.recorder.mcap_log import read_log
 
@@ -192,7 +194,20 @@ def write_outputs(messages, mission: Mission, out: Path, title: str = "") -> dic
     if targets or final_beliefs(messages) and final_beliefs(messages).tracks:
         _write_search(out, messages, targets, mission, tracks, title)
     return {"vehicles": tracks.vehicles, "phi": phi, "t": t, "tracking_error": err,
-            "replans": status[-1].replans if status else 0}
+            "replans": status[-1].replans if status else 0, "rejected": rejections(messages)}
+
+
+def rejections(messages) -> dict[str, dict[str, int]]:
+    """What each service turned away (its last Health report): process -> {reason: n}."""
+    out = {}
+    for _, _, msg in messages:
+        if isinstance(msg, Health):
+            try:
+                name = roles.process_name(msg.role, msg.ident)
+            except ValueError:  # a role no service has: whoever sent it, say so
+                name = f"{msg.role}?"
+            out[name] = dict(msg.rejected)
+    return dict(sorted(out.items()))
 
 
 def _write_search(out: Path, messages, targets, mission: Mission, tracks: Tracks,

@@ -68,6 +68,10 @@ class Clock(ABC):
     @abstractmethod
     def now(self) -> float: ...
 
+    def running(self) -> bool:
+        """Has mission time 0 been announced (is now() mission time yet)?"""
+        return True
+
     @abstractmethod
     def every(self, period: float, callback: Callable[[], None], *, first: float | None = None,
               ) -> Timer:
@@ -112,6 +116,9 @@ class Keys:
 
     def start(self) -> str:
         return self._k("mission", "start")
+
+    def health(self, role="*", ident="*") -> str:
+        return self._k("health", role, ident)
 
     def alive(self, role="*", ident="*") -> str:
         return self._k("alive", role, ident)

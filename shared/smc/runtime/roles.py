@@ -25,12 +25,15 @@ class Role:
 ROLES: tuple[Role, ...] = (
     # the ground station: the launcher or `smc start` (announces the start, watches status)
     Role("station", False, None, lambda k, i: [k.start()]),
-    Role("recorder", False, "smc_services.recorder", lambda k, i: []),
-    Role("fusion", False, "smc_services.fusion", lambda k, i: [k.targets()]),
+    Role("recorder", False, "smc_services.recorder", lambda k, i: [k.health("recorder", i)]),
+    Role("fusion", False, "smc_services.fusion",
+         lambda k, i: [k.targets(), k.health("fusion", i)]),
     Role("coordinator", False, "smc_services.coordinator",
-         lambda k, i: [k.command(), k.status()]),
-    Role("vehicle-sim", True, "smc_services.vehicle_sim", lambda k, i: [k.state(i), k.truth(i)]),
-    Role("atr-sensor", True, "smc_services.atr_sensor", lambda k, i: [k.look(i)]),
+         lambda k, i: [k.command(), k.status(), k.health("coordinator", i)]),
+    Role("vehicle-sim", True, "smc_services.vehicle_sim",
+         lambda k, i: [k.state(i), k.truth(i), k.health("vehicle-sim", i)]),
+    Role("atr-sensor", True, "smc_services.atr_sensor",
+         lambda k, i: [k.look(i), k.health("atr-sensor", i)]),
 )
 BY_NAME: dict[str, Role] = {r.name: r for r in ROLES}
 SERVICES: tuple[str, ...] = tuple(r.name for r in ROLES if r.module is not None)

@@ -17,9 +17,11 @@ from typing import ClassVar
 
 import numpy as np
 
+from smc.gates import Gates
 from smc.mission import Mission
-from smc.runtime.bus import Bus, Clock, Keys
+from smc.runtime.bus import Bus, Clock, Handler, Keys
 from smc.runtime.checkpoint import Checkpoints, Restored
+from smc.runtime.health import HealthReporter, Rejections
 
 
 @dataclass
@@ -32,6 +34,12 @@ class Context:
     options: dict = field(default_factory=dict)  # service-specific (e.g. the recorder's path)
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("smc"))
     state: Checkpoints | None = None  # this process's checkpoint (file or memory), if any
+    rejections: Rejections = field(init=False)
+    gates: Gates = field(init=False)  # the plausibility gates of this mission (smc.gates)
+
+    def __post_init__(self) -> None:
+        self.rejections = Rejections(self.log)
+        self.gates = Gates.of(self.mission)
 
     def rng(self, role: str) -> np.random.Generator:
         """A generator seeded by (mission seed, role, id): reproducible and independent.
@@ -59,6 +67,23 @@ class Service:
 
     def __init__(self, ctx: Context):
         self.ctx = ctx
+        self.report_health = HealthReporter(ctx, self.role)  # call it from a timer
+
+    def gated(self, gate, handler: Handler) -> Handler:
+        """handler behind a plausibility gate (smc.gates): what fails is counted and
+        dropped, never handled. gate(msg, now) returns None or the reason."""
+        clock, reject = self.ctx.clock, self.ctx.rejections
+
+        def on_message(key: str, msg) -> None:
+            if not clock.running():  # before the go no time can be judged: nothing counts
+                return
+            reason = gate(msg, clock.now())
+            if reason is None:
+                handler(key, msg)
+            else:
+                reject(type(msg).__name__, key, reason)
+
+        return on_message
 
     def start(self) -> None:
         """Mission time 0: declare timers here."""

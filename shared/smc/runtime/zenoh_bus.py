@@ -136,6 +136,9 @@ class WallClock(Clock):
     def start(self, wall_start: float, speed: float) -> None:
         self.wall_start, self.speed = wall_start, speed
 
+    def running(self) -> bool:
+        return self.wall_start is not None
+
     def now(self) -> float:
         if self.wall_start is None:
             return 0.0

@@ -12,12 +12,18 @@ from pathlib import Path
 
 import msgspec
 
+from smc.scenario.search import (  # noqa: F401
+    DetectZoneSpec,
+    FusionSpec,
+    SearchSpec,
+    SensorSpec,
+    TargetSpec,
+    TargetsSpec,
+)
 from smc.scenario.sections import (  # noqa: F401 (the sections are part of this API)
     STRATEGIES,
     CoordinatorSpec,
     CoverageSpec,
-    DetectZoneSpec,
-    FusionSpec,
     GaussianSpec,
     MissionSpec,
     NetworkSpec,
@@ -25,12 +31,9 @@ from smc.scenario.sections import (  # noqa: F401 (the sections are part of this
     PriorSpec,
     RegionSpec,
     SafetySpec,
-    SearchSpec,
-    SensorSpec,
     StartSpec,
     Strategy,
-    TargetSpec,
-    TargetsSpec,
+    TrustSpec,
     VehicleSimSpec,
     VehiclesSpec,
     ZoneSpec,
@@ -56,6 +59,7 @@ class Scenario(_Spec):
     sensor: SensorSpec = msgspec.field(default_factory=SensorSpec)
     coordinator: CoordinatorSpec = msgspec.field(default_factory=CoordinatorSpec)
     network: NetworkSpec = msgspec.field(default_factory=NetworkSpec)
+    trust: TrustSpec = msgspec.field(default_factory=TrustSpec)
     safety: SafetySpec = msgspec.field(default_factory=SafetySpec)
     targets: TargetsSpec = msgspec.field(default_factory=TargetsSpec)
     fusion: FusionSpec = msgspec.field(default_factory=FusionSpec)
