@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 # A real mission: router and every service as its own process over Zenoh, 600 s of
 # mission time sped up 12x (about a minute).
 demo: $(STAMP)
-	$(VENV)/bin/smc run bimodal --vehicles 2 --speed 12 --out $(OUT)/demo
+	$(VENV)/bin/smc run bimodal --vehicles 2 --speed 12 --out $(OUT)/demo --force
 	@echo "Figures: $(OUT)/demo/trajectory.png, metric.png and tracking.png;" \
 	      "log: $(OUT)/demo/mission.mcap (Foxglove); process logs: $(OUT)/demo/logs/"
 

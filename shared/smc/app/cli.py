@@ -13,13 +13,13 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
-import threading
 import time
 from pathlib import Path
 
 from smc import scenario as scenarios
+from smc.app import errors
+from smc.app.errors import UsageError
 from smc.runtime import roles
 
 
@@ -27,16 +27,23 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         return args.func(args)
-    except scenarios.ScenarioError as e:
+    except (scenarios.ScenarioError, UsageError) as e:
         print(f"smc: error: {e}", file=sys.stderr)
-        return 2
+        return errors.USAGE
     except KeyboardInterrupt:
         print("smc: interrupted", file=sys.stderr)
         return 130
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (the usage is one --help away)."""
+
+    def error(self, message: str):
+        self.exit(errors.USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="smc", description="SMC coverage and search for UAV teams",
+    p = _Parser(prog="smc", description="SMC coverage and search for UAV teams",
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=__doc__.split("\n\n", 1)[1])
     sub = p.add_subparsers(dest="command", required=True)
@@ -47,17 +54,17 @@ def _parser() -> argparse.ArgumentParser:
                    help="vehicle model of the planner (default: the scenario's)")
     s.add_argument("--ideal", action="store_true",
                    help="fly the planner's own model instead of the vehicle simulator")
-    s.set_defaults(func=_cmd_sim)
+    s.set_defaults(func=_lazy('sim'))
 
     r = sub.add_parser("run", help="every service as its own process over Zenoh")
     _mission_args(r)
-    r.add_argument("--speed", type=_positive_float, default=1.0,
+    r.add_argument("--speed", type=_speed, default=1.0,
                    help="mission seconds per wall second (default 1)")
     r.add_argument("--mission", default=None, help="mission name (key namespace)")
     r.add_argument("--secure", action="store_true",
                    help="TLS links, a user per service and access control on the router, "
                    "with certificates made for this run (in OUT/secure)")
-    r.set_defaults(func=_cmd_run)
+    r.set_defaults(func=_lazy('run'))
 
     e = sub.add_parser("export", help="the CSV files and figures of an MCAP mission log")
     e.add_argument("log", type=Path, help="the log (LOG.mcap: with its segments LOG.1.mcap, "
@@ -69,11 +76,11 @@ def _parser() -> argparse.ArgumentParser:
     st.add_argument("--scenario", required=True, help="scenario file or shipped name")
     st.add_argument("--zenoh", required=True, help="Zenoh client config (JSON5)")
     st.add_argument("--mission", required=True, help="mission name (key namespace)")
-    st.add_argument("--speed", type=_positive_float, default=1.0)
+    st.add_argument("--speed", type=_speed, default=1.0)
     st.add_argument("--duration", type=_positive_float, help="mission time [s] (default T_f)")
     st.add_argument("--timeout", type=_positive_float, default=300.0,
                     help="wall seconds to wait for every service (default 300)")
-    st.set_defaults(func=_cmd_start)
+    st.set_defaults(func=_lazy('start'))
 
     b = sub.add_parser("evaluate", help="seeded Monte-Carlo evaluation of search strategies")
     bsub = b.add_subparsers(dest="evaluation", required=True)
@@ -111,8 +118,10 @@ def _mission_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario file, or the name of a shipped one")
     p.add_argument("--vehicles", type=_positive_int, help="number of vehicles")
     p.add_argument("--duration", type=_positive_float, help="mission time [s] (default T_f)")
-    p.add_argument("--seed", type=int, help="seed (default: the scenario's)")
+    p.add_argument("--seed", type=_seed, help="seed (default: the scenario's)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--force", action="store_true",
+                   help="replace an earlier run in the output folder")
     p.add_argument("--strategy", choices=scenarios.STRATEGIES,
                    help="how the coordinator steers (default: the scenario's)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -125,11 +134,41 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if not 0 <= v < 2**63:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text}")
+    return v
+
+
+def _speed(text: str) -> float:
+    v = _positive_float(text)
+    if v > MAX_SPEED:
+        raise argparse.ArgumentTypeError(f"expected at most x{MAX_SPEED:g}, got {text}")
+    return v
+
+
+MAX_SPEED = 1000.0  # mission seconds per wall second: past this no service keeps up
+
+
 def _positive_float(text: str) -> float:
     v = float(text)
     if not v > 0 or v == float("inf"):
         raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
     return v
+
+
+def _lazy(name: str):
+    """A command of smc.app.missions, imported only when it runs (`smc --help` stays fast)."""
+    def command(args) -> int:
+        from smc.app import missions
+
+        return getattr(missions, name)(args)
+
+    return command
 
 
 def _cmd_scenarios(args) -> int:
@@ -143,193 +182,6 @@ def _cmd_service(args) -> int:
     from smc_services import registry
 
     return node.run(registry()[args.name], args)
-
-
-def _bar(total: float, desc: str, quiet: bool):
-    from tqdm import tqdm
-
-    return tqdm(total=round(total), unit="s", desc=desc, disable=quiet or None, leave=False,
-                dynamic_ncols=True, bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} s "
-                "[{elapsed}<{remaining}{postfix}]")
-
-
-def _cmd_sim(args) -> int:
-    from smc.mission import Mission
-    sc = scenarios.effective(scenarios.load(args.scenario), strategy=args.strategy)
-    mission = Mission.from_scenario(sc, vehicles=args.vehicles, duration=args.duration,
-                                    seed=args.seed, model=args.model)
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    if mission.shared_layers:
-        print(f"smc: warning: {mission.n_vehicles} vehicles do not fit the altitude band at "
-              "the minimum separation; some share a layer", file=sys.stderr)
-    bar = _bar(mission.duration, f"{sc.name} sim", args.quiet)
-    wall = time.perf_counter()
-    if args.ideal:
-        summary = _sim_ideal(mission, out, bar)
-    else:
-        summary = _sim_services(mission, out, bar)
-    wall = time.perf_counter() - wall
-    bar.close()
-    phi = summary["phi"]
-    kind = "ideal model" if args.ideal else "services, in-process"
-    if sc.coordinator.strategy != "smc":
-        kind += f", {sc.coordinator.strategy}"
-    print(f"{sc.name}: {mission.n_vehicles} vehicle(s), {mission.model.label}, {kind}; "
-          f"{mission.duration:g} s of mission in {wall:.1f} s "
-          f"({mission.duration / wall:.0f}x real time); phi {phi[0]:.3g} -> {phi[-1]:.3g}"
-          f"{_tracking_text(summary)}; wrote {out}/")
-    return 0
-
-
-def _sim_services(mission, out: Path, bar) -> dict:
-    from smc.app.export import write_outputs
-    from smc.app.simulated import build
-
-    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
-                        format="%(name)s %(levelname)s %(message)s")
-    sm = build(mission)
-    sm.run_until(mission.duration, progress=lambda t: bar.update(round(t) - bar.n), step=10.0)
-    sm.stop()
-    title = f"{mission.scenario.name}: {mission.n_vehicles} x {mission.model.label}, " \
-            f"{mission.duration:g} s (sim)"
-    return write_outputs(sm.sink.messages, mission, out, title=title)
-
-
-def _sim_ideal(mission, out: Path, bar) -> dict:
-    import numpy as np
-
-    from smc.app import plots, records
-    from smc.app.ideal import simulate
-
-    def progress(t: float, phi: float) -> None:
-        bar.update(round(t) - bar.n)
-        bar.set_postfix_str(f"phi={phi:.4f}", refresh=False)
-
-    res = simulate(mission, progress)
-    records.write_tracks(out / "trajectory.csv", {
-        j: np.column_stack([res.t] + [a[:, j] for a in (res.x, res.y, res.z, res.heading,
-                                                         res.speed, res.turn_rate)])
-        for j in range(res.x.shape[1])})
-    records.write_metric(out / "metric.csv", res.metric_t, res.phi)
-    records.write_prior(out / "prior.npz", mission.grid, mission.density)
-    title = f"{mission.scenario.name}: {mission.n_vehicles} x {mission.model.label}, " \
-            f"{mission.duration:g} s (ideal)"
-    paths = [(res.x[:, j], res.y[:, j]) for j in range(res.x.shape[1])]
-    plots.trajectory_figure(out / "trajectory.png", mission.grid, mission.density, paths,
-                            mission.zones, title=title, units=mission.scenario.region.units,
-                            fence=mission.fence)
-    plots.metric_figure(out / "metric.png", res.metric_t, res.phi, title=title)
-    return {"phi": res.phi}
-
-
-def _tracking_text(summary: dict) -> str:
-    err = summary.get("tracking_error")
-    if not err:
-        return ""
-    import numpy as np
-
-    e = np.concatenate([v[:, 1] for v in err.values()]) if err else np.array([])
-    return f"; tracking error median {np.median(e):.2f}, max {e.max():.2f}" if len(e) else ""
-
-
-def _cmd_run(args) -> int:
-    import signal
-
-    from smc.app.export import export_mcap
-    from smc.launch import launcher
-    from smc_services.recorder.mcap_log import log_segments
-
-    sc = scenarios.load(args.scenario)
-    out: Path = args.out
-    for old in log_segments(out / "mission.mcap"):  # an earlier mission's log here goes
-        old.unlink()
-    n = args.vehicles or sc.vehicles.count
-    duration = args.duration or sc.mission.duration
-    mission_name = args.mission or f"{sc.name}-{int(time.time())}"
-    stop = threading.Event()
-    interrupted = []
-
-    def on_sigint(*_):
-        interrupted.append(True)
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_sigint)
-    signal.signal(signal.SIGTERM, on_sigint)
-    bar = _bar(duration, f"{sc.name} run", args.quiet)
-
-    def progress(t: float, status) -> None:
-        bar.update(min(round(t), round(duration)) - bar.n)
-        if status is not None:
-            phi = "-" if status.phi is None else f"{status.phi:.4f}"
-            bar.set_postfix_str(f"phi={phi} live={len(status.live)}/{n}", refresh=False)
-
-    wall = time.perf_counter()
-    try:
-        launch = launcher.run(sc, out, vehicles=args.vehicles, speed=args.speed,
-                              duration=duration, seed=args.seed, mission=mission_name,
-                              progress=progress, stop_event=stop, strategy=args.strategy,
-                              secure=args.secure)
-    except launcher.LaunchError as e:
-        bar.close()
-        print(f"smc: error: {e}", file=sys.stderr)
-        if (out / "mission.mcap").exists():
-            _export_quietly(out)
-        return 1
-    wall = time.perf_counter() - wall
-    bar.close()
-    summary = export_mcap(launch.mcap, out)
-    phi = summary["phi"]
-    phi_text = f"phi {phi[0]:.3g} -> {phi[-1]:.3g}" if len(phi) else "no metric"
-    print(f"{sc.name}: {n} vehicle(s) over Zenoh, {duration:g} s of mission at x{args.speed:g} "
-          f"in {wall:.1f} s wall; {phi_text}{_tracking_text(summary)}; "
-          f"log {launch.mcap}; wrote {out}/")
-    return 130 if interrupted else 0
-
-
-def _export_quietly(out: Path) -> None:
-    from smc.app.export import export_mcap
-
-    try:
-        export_mcap(out / "mission.mcap", out)
-        print(f"smc: exported what was recorded into {out}/", file=sys.stderr)
-    except Exception as e:  # the log may be empty if the recorder died first
-        print(f"smc: could not export the partial log: {e}", file=sys.stderr)
-
-
-def _cmd_start(args) -> int:
-    import signal
-
-    from smc.launch.station import ZenohStation
-    from smc.runtime import zenoh_bus as zb
-
-    sc = scenarios.load(args.scenario)
-    n, duration = sc.vehicles.count, args.duration or sc.mission.duration
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    station = ZenohStation(zb.load_config(args.zenoh), args.mission)
-    try:
-        keys = station.keys
-        want = {keys.alive(r, i) for r, i in roles.services(n)}
-        deadline = time.monotonic() + args.timeout
-        while station.missing(want):
-            if stop.is_set() or time.monotonic() > deadline:
-                print(f"smc: error: not alive: {sorted(station.missing(want))}",
-                      file=sys.stderr)
-                return 1
-            stop.wait(0.2)
-        station.start_mission(args.speed, duration)
-        print(f"mission {args.mission} started (x{args.speed:g}, {duration:g} s)")
-        while not stop.is_set() and station.mission_time() < duration:
-            stop.wait(1.0)
-            st = station.status[-1] if station.status else None
-            if st is not None:
-                print(f"t={station.mission_time():7.1f} s  phi={st.phi}  live={st.live}",
-                      flush=True)
-    finally:
-        station.close()
-    return 0
 
 
 def _choices(text: str, allowed, what: str) -> list[str]:

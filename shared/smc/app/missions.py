@@ -1,0 +1,226 @@
+"""What `smc sim`, `smc run` and `smc start` do: fly a mission (in one process, or as
+processes over Zenoh, or announce one to deployed services) and say how it went."""
+
+from __future__ import annotations
+
+import logging
+import sys
+import threading
+import time
+from pathlib import Path
+
+from smc import scenario as scenarios
+from smc.app import outdir
+from smc.app.errors import UsageError
+from smc.runtime import roles
+
+
+def _bar(total: float, desc: str, quiet: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=round(total), unit="s", desc=desc, disable=quiet or None, leave=False,
+                dynamic_ncols=True, bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} s "
+                "[{elapsed}<{remaining}{postfix}]")
+
+
+def sim(args) -> int:
+    from smc.mission import Mission
+
+    sc = scenarios.effective(scenarios.load(args.scenario), strategy=args.strategy)
+    mission = Mission.from_scenario(sc, vehicles=args.vehicles,
+                                    duration=duration_of(sc, args.duration),
+                                    seed=args.seed, model=args.model)
+    out = outdir.prepare(args.out, args.force)
+    if mission.shared_layers:
+        print(f"smc: warning: {mission.n_vehicles} vehicles do not fit the altitude band at "
+              "the minimum separation; some share a layer", file=sys.stderr)
+    bar = _bar(mission.duration, f"{sc.name} sim", args.quiet)
+    wall = time.perf_counter()
+    if args.ideal:
+        summary = _sim_ideal(mission, out, bar)
+    else:
+        summary = _sim_services(mission, out, bar)
+    wall = time.perf_counter() - wall
+    bar.close()
+    phi = summary["phi"]
+    kind = "ideal model" if args.ideal else "services, in-process"
+    if sc.coordinator.strategy != "smc":
+        kind += f", {sc.coordinator.strategy}"
+    print(f"{sc.name}: {mission.n_vehicles} vehicle(s), {mission.model.label}, {kind}; "
+          f"{mission.duration:g} s of mission in {wall:.1f} s "
+          f"({mission.duration / wall:.0f}x real time); phi {phi[0]:.3g} -> {phi[-1]:.3g}"
+          f"{_tracking_text(summary)}; wrote {out}/")
+    _say_rejections(summary)
+    return 0
+
+
+def _sim_services(mission, out: Path, bar) -> dict:
+    from smc.app.export import write_outputs
+    from smc.app.simulated import build
+
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
+                        format="%(name)s %(levelname)s %(message)s")
+    sm = build(mission)
+    sm.run_until(mission.duration, progress=lambda t: bar.update(round(t) - bar.n), step=10.0)
+    sm.stop()
+    title = f"{mission.scenario.name}: {mission.n_vehicles} x {mission.model.label}, " \
+            f"{mission.duration:g} s (sim)"
+    return write_outputs(sm.sink.messages, mission, out, title=title)
+
+
+def _sim_ideal(mission, out: Path, bar) -> dict:
+    import numpy as np
+
+    from smc.app import plots, records
+    from smc.app.ideal import simulate
+
+    def progress(t: float, phi: float) -> None:
+        bar.update(round(t) - bar.n)
+        bar.set_postfix_str(f"phi={phi:.4f}", refresh=False)
+
+    res = simulate(mission, progress)
+    records.write_tracks(out / "trajectory.csv", {
+        j: np.column_stack([res.t] + [a[:, j] for a in (res.x, res.y, res.z, res.heading,
+                                                         res.speed, res.turn_rate)])
+        for j in range(res.x.shape[1])})
+    records.write_metric(out / "metric.csv", res.metric_t, res.phi)
+    records.write_prior(out / "prior.npz", mission.grid, mission.density)
+    title = f"{mission.scenario.name}: {mission.n_vehicles} x {mission.model.label}, " \
+            f"{mission.duration:g} s (ideal)"
+    paths = [(res.x[:, j], res.y[:, j]) for j in range(res.x.shape[1])]
+    plots.trajectory_figure(out / "trajectory.png", mission.grid, mission.density, paths,
+                            mission.zones, title=title, units=mission.scenario.region.units,
+                            fence=mission.fence)
+    plots.metric_figure(out / "metric.png", res.metric_t, res.phi, title=title)
+    return {"phi": res.phi}
+
+
+def duration_of(sc: scenarios.Scenario, asked: float | None) -> float:
+    """The mission time to fly: --duration, within what the scenario allows (its T_f, the
+    flight time every service plans for; at least one record sample)."""
+    t_f = sc.mission.duration
+    if asked is None:
+        return t_f
+    if asked > t_f:
+        raise UsageError(f"--duration {asked:g}: beyond the scenario's flight time T_f = "
+                         f"{t_f:g} s ([mission] duration in {sc.source or sc.name}); raise "
+                         "it there to fly longer")
+    if asked < 1.0 / sc.mission.record_rate:
+        raise UsageError(f"--duration {asked:g}: shorter than one record sample "
+                         f"({1.0 / sc.mission.record_rate:g} s)")
+    return asked
+
+
+def _say_rejections(summary: dict) -> None:
+    """What the services' gates turned away (their Health reports), one line each."""
+    for name, counts in summary.get("rejected", {}).items():
+        what = "; ".join(f"{n} {reason}" for reason, n in counts.items())
+        print(f"smc: warning: {name} rejected {sum(counts.values())} message(s): {what}",
+              file=sys.stderr)
+
+
+def _tracking_text(summary: dict) -> str:
+    err = summary.get("tracking_error")
+    if not err:
+        return ""
+    import numpy as np
+
+    e = np.concatenate([v[:, 1] for v in err.values()]) if err else np.array([])
+    return f"; tracking error median {np.median(e):.2f}, max {e.max():.2f}" if len(e) else ""
+
+
+def run(args) -> int:
+    import signal
+
+    from smc.app.export import export_mcap
+    from smc.launch import launcher
+
+    sc = scenarios.load(args.scenario)
+    out = outdir.prepare(args.out, args.force)  # never an earlier run's log exported as this
+    n = args.vehicles or sc.vehicles.count
+    duration = duration_of(sc, args.duration)
+    mission_name = args.mission or f"{sc.name}-{int(time.time())}"
+    stop = threading.Event()
+    interrupted = []
+
+    def on_sigint(*_):
+        interrupted.append(True)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_sigint)
+    signal.signal(signal.SIGTERM, on_sigint)
+    bar = _bar(duration, f"{sc.name} run", args.quiet)
+
+    def progress(t: float, status) -> None:
+        bar.update(min(round(t), round(duration)) - bar.n)
+        if status is not None:
+            phi = "-" if status.phi is None else f"{status.phi:.4f}"
+            bar.set_postfix_str(f"phi={phi} live={len(status.live)}/{n}", refresh=False)
+
+    wall = time.perf_counter()
+    try:
+        launch = launcher.run(sc, out, vehicles=args.vehicles, speed=args.speed,
+                              duration=duration, seed=args.seed, mission=mission_name,
+                              progress=progress, stop_event=stop, strategy=args.strategy,
+                              secure=args.secure)
+    except launcher.LaunchError as e:
+        bar.close()
+        print(f"smc: error: {e}", file=sys.stderr)
+        if (out / "mission.mcap").exists():
+            _export_quietly(out)
+        return 1
+    wall = time.perf_counter() - wall
+    bar.close()
+    summary = export_mcap(launch.mcap, out)
+    phi = summary["phi"]
+    phi_text = f"phi {phi[0]:.3g} -> {phi[-1]:.3g}" if len(phi) else "no metric"
+    print(f"{sc.name}: {n} vehicle(s) over Zenoh, {duration:g} s of mission at x{args.speed:g} "
+          f"in {wall:.1f} s wall; {phi_text}{_tracking_text(summary)}; "
+          f"log {launch.mcap}; wrote {out}/")
+    _say_rejections(summary)
+    return 130 if interrupted else 0
+
+
+def _export_quietly(out: Path) -> None:
+    from smc.app.export import export_mcap
+
+    try:
+        export_mcap(out / "mission.mcap", out)
+        print(f"smc: exported what was recorded into {out}/", file=sys.stderr)
+    except Exception as e:  # the log may be empty if the recorder died first
+        print(f"smc: could not export the partial log: {e}", file=sys.stderr)
+
+
+def start(args) -> int:
+    import signal
+
+    from smc.launch.station import ZenohStation
+    from smc.runtime import zenoh_bus as zb
+
+    sc = scenarios.load(args.scenario)
+    n, duration = sc.vehicles.count, duration_of(sc, args.duration)
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    station = ZenohStation(zb.load_config(args.zenoh), args.mission)
+    try:
+        keys = station.keys
+        want = {keys.alive(r, i) for r, i in roles.services(n)}
+        deadline = time.monotonic() + args.timeout
+        while station.missing(want):
+            if stop.is_set() or time.monotonic() > deadline:
+                print(f"smc: error: not alive: {sorted(station.missing(want))}",
+                      file=sys.stderr)
+                return 1
+            stop.wait(0.2)
+        station.start_mission(args.speed, duration)
+        print(f"mission {args.mission} started (x{args.speed:g}, {duration:g} s)")
+        while not stop.is_set() and station.mission_time() < duration:
+            stop.wait(1.0)
+            st = station.status[-1] if station.status else None
+            if st is not None:
+                print(f"t={station.mission_time():7.1f} s  phi={st.phi}  live={st.live}",
+                      flush=True)
+    finally:
+        station.close()
+    return 0

@@ -1,0 +1,63 @@
+"""Bad input a user can give `smc`: one line naming what was wrong, exit code 2 (README
+"Exit codes"), nothing written or lost; and an output folder never mixes two runs."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+
+def smc(*args):
+    return subprocess.run([sys.executable, "-m", "smc.app.cli", *args], capture_output=True,
+                          text=True, timeout=300, stdin=subprocess.DEVNULL)
+
+
+def one_line_error(proc, *words):
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--seed", "-1"], ["--seed", ">= 0"]),
+    (["--seed", "x"], ["--seed"]),
+    (["--duration", "900"], ["--duration 900", "T_f = 600"]),
+    (["--duration", "0.01"], ["--duration 0.01", "one record sample"]),
+    (["--duration", "nan"], ["--duration", "positive"]),
+])
+def test_bad_flags(tmp_path, args, words):
+    one_line_error(smc("sim", "bimodal", "--out", str(tmp_path / "o"), *args), *words)
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_speed_no_service_can_keep_is_refused(tmp_path):
+    one_line_error(smc("run", "bimodal", "--speed", "1e7", "--out", str(tmp_path)),
+                   "--speed", "at most")
+
+
+def test_an_out_that_is_a_file_is_refused(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("keep me")
+    one_line_error(smc("sim", "bimodal", "--duration", "5", "--out", str(f)), str(f),
+                   "is a file")
+    assert f.read_text() == "keep me"
+
+
+def test_an_earlier_run_is_kept_unless_forced(tmp_path):
+    out = tmp_path / "run"
+    first = smc("sim", "bimodal", "--duration", "5", "--out", str(out), "--quiet")
+    assert first.returncode == 0, first.stderr
+    (out / "notes.txt").write_text("mine")
+    before = (out / "trajectory.csv").read_bytes()
+    again = smc("sim", "bimodal", "--duration", "10", "--out", str(out), "--quiet")
+    one_line_error(again, "holds an earlier run", "--force")
+    assert (out / "trajectory.csv").read_bytes() == before
+    forced = smc("sim", "bimodal", "--duration", "10", "--out", str(out), "--quiet",
+                 "--force")
+    assert forced.returncode == 0, forced.stderr
+    assert (out / "trajectory.csv").read_bytes() != before
+    assert (out / "notes.txt").read_text() == "mine"  # not ours: left alone
