@@ -134,3 +134,61 @@ def test_bad_messages_are_rejected_and_nothing_crashes(mission):
     assert [s.mode for s in states if s.t > 20.0][-1] == "tracking"
     assert any(isinstance(m, Look) for _, _, m in messages)
     assert any(isinstance(m, TargetBeliefs) for _, _, m in messages)
+
+
+@pytest.mark.parametrize("mission", [60.0], indirect=True)
+def test_the_gates_and_the_fence_hold_against_a_plain_zenoh_peer(mission):
+    """A peer that is not ours (the zenoh package alone, msgpack maps built by hand, as
+    docs would let anyone) sends a state stamped 9.9e8 s at (-7777, -7777) on vehicle 1's
+    key, a command issued at 1e8 and commands that fly vehicle 0 out of the region, from
+    t = 10 s to 25 s. The real processes turn each away at their gate, report it (Health),
+    and both vehicles stay inside their fence and fly the coordinator's commands again."""
+    import time
+
+    import zenoh
+
+    from smc.mission import Mission
+    from smc.runtime import zenoh_bus as zb
+
+    mission.start_mission()
+    mission.fly_until(10.0)
+    k = mission.keys
+    enc = msgspec.msgpack.encode
+    with zenoh.open(zenoh.Config.from_json5(
+            (mission.launch.client_config).read_text())) as peer:
+        t0, sent = time.time(), 0
+        while mission.mission_time() < 25.0 and time.time() - t0 < 30.0:
+            now = mission.mission_time()
+            ts = [now + 0.1 * i for i in range(51)]
+            peer.put(k.state(1), enc({
+                "type": "vehicle_state/1", "vehicle": 1, "t": 9.9e8, "x": -7777.0,
+                "y": -7777.0, "z": 75.0, "heading": 0.0, "speed": 5.0, "turn_rate": 0.0}),
+                encoding=zenoh.Encoding(zb.ENCODING))
+            for issued, far in ((1e8, 0.0), (now, 2000.0)):
+                peer.put(k.command(0), enc({
+                    "type": "trajectory_command/1", "vehicle": 0, "seq": 10**6,
+                    "issued": issued, "t": ts, "x": [100.0 + far * i / 50 for i in range(51)],
+                    "y": [100.0] * 51, "heading": [0.0] * 51, "speed": [10.0] * 51,
+                    "turn_rate": [0.0] * 51, "z": 75.0}))
+            sent += 1
+            time.sleep(0.01)
+    assert sent >= 20
+    mission.fly_until(60.0)
+    mission.close()
+    assert all(p.popen.returncode == 0 for p in mission.launch.procs.values())
+    sc, messages = read_mcap(mission.launch.mcap)
+    health = {(m.role, m.ident): m for _, _, m in messages if type(m).__name__ == "Health"}
+    coord = health[("coordinator", 0)].rejected
+    assert coord == {"VehicleState: stamped in the future": sent}, (coord, sent)
+    vehicle = health[("vehicle-sim", 0)].rejected
+    assert vehicle == {"TrajectoryCommand: stamped in the future": sent,
+                       "TrajectoryCommand: would leave the fence": sent}, (vehicle, sent)
+    fence = Mission.from_scenario(sc).vehicle_fence
+    poses = [m for _, _, m in messages if isinstance(m, TruePose)]
+    assert fence.contains([p.x for p in poses], [p.y for p in poses]).all()
+    # (the log also holds the forged states, as evidence: t = 9.9e8)
+    states = [m for _, _, m in messages if isinstance(m, VehicleState) and 40.0 < m.t <= 60.0]
+    assert {s.mode for s in states} == {"tracking"}
+    assert all(-100 < s.x < 300 and -100 < s.y < 300 for s in states), \
+        [(s.vehicle, round(s.t, 1), round(s.x), round(s.y)) for s in states
+         if not (-100 < s.x < 300 and -100 < s.y < 300)][:5]
