@@ -180,9 +180,12 @@ def test_the_gates_and_the_fence_hold_against_a_plain_zenoh_peer(mission):
     health = {(m.role, m.ident): m for _, _, m in messages if type(m).__name__ == "Health"}
     coord = health[("coordinator", 0)].rejected
     assert coord == {"VehicleState: stamped in the future": sent}, (coord, sent)
-    vehicle = health[("vehicle-sim", 0)].rejected
-    assert vehicle == {"TrajectoryCommand: stamped in the future": sent,
-                       "TrajectoryCommand: would leave the fence": sent}, (vehicle, sent)
+    # commands are newest-wins: one of two put back to back may be superseded unseen
+    h = health[("vehicle-sim", 0)]
+    vehicle = h.rejected
+    assert set(vehicle) == {"TrajectoryCommand: stamped in the future",
+                            "TrajectoryCommand: would leave the fence"}, vehicle
+    assert sum(vehicle.values()) + h.superseded.get("TrajectoryCommand", 0) >= 2 * sent, h
     fence = Mission.from_scenario(sc).vehicle_fence
     poses = [m for _, _, m in messages if isinstance(m, TruePose)]
     assert fence.contains([p.x for p in poses], [p.y for p in poses]).all()

@@ -73,7 +73,7 @@ class Gates:
         """A vehicle's state estimate or true pose."""
         if st.t > now + self.future:
             return FUTURE
-        if not self.plausible.contains(st.x, st.y):
+        if not self.plausible.contains_point(st.x, st.y):
             return OUTSIDE
         if not self.z_range[0] <= st.z <= self.z_range[1]:
             return TOO_HIGH
@@ -105,7 +105,7 @@ class Gates:
         """A camera look: where and when it was taken, and its detections."""
         if look.t > now + self.future:
             return FUTURE
-        if not self.plausible.contains(look.x, look.y):
+        if not self.plausible.contains_point(look.x, look.y):
             return OUTSIDE
         if look.detections:
             x = [d.x for d in look.detections]

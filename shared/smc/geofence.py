@@ -57,3 +57,16 @@ class ConvexFence:
     def contains(self, x, y) -> np.ndarray | bool:
         """Inside or on the fence (elementwise)."""
         return self.outside(x, y) <= 0.0
+
+    def contains_point(self, x: float, y: float) -> bool:
+        """contains() for one point, in plain Python (a gate checks one per message: numpy
+        would cost ten times as much). NaN is never inside."""
+        for nx, ny, c in self._rows:
+            if not nx * x + ny * y <= c:
+                return False
+        return True
+
+    def __post_init__(self) -> None:
+        rows = tuple(zip(self.normals[:, 0].tolist(), self.normals[:, 1].tolist(),
+                         self.offsets.tolist(), strict=True))
+        object.__setattr__(self, "_rows", rows)

@@ -162,6 +162,9 @@ class Health(_Message, tag="health/1"):
     t: Time
     rejected: Annotated[dict[str, Count], Meta(max_length=256)]
     keys: Annotated[dict[str, Count], Meta(max_length=256)] = {}
+    # per kind, samples a newer one of their key replaced before they were handled (the
+    # newest-wins policy, not a rejection)
+    superseded: Annotated[dict[str, Count], Meta(max_length=64)] = {}
 
 
 ALL_TYPES = (VehicleState, TruePose, TrajectoryCommand, Look, TargetBeliefs, MissionStatus,

@@ -58,14 +58,15 @@ class Mission:
     @property
     def vehicle_fence(self) -> ConvexFence:
         """The fence every vehicle keeps whatever it is told (smc.gates): the [safety]
-        geofence, or the region grown by [trust] fence_margin (default: two turning radii,
-        room to turn back from anywhere in the region)."""
+        geofence, or the region grown by [trust] fence_margin (default: three turning
+        radii: a half-turn, two radii, begun after crossing the region's edge, and one more;
+        the shipped strategies fly at most 2.45 radii out, the random baseline)."""
         poly = self.fence
         if poly is not None:
             return ConvexFence.from_vertices(poly)
         margin = self.scenario.trust.fence_margin
         if margin is None:
-            margin = 2 * self.limits.v_max / max(abs(self.limits.w_min), abs(self.limits.w_max))
+            margin = 3 * self.limits.v_max / max(abs(self.limits.w_min), abs(self.limits.w_max))
         r = self.region
         return ConvexFence.rectangle(r.x_min - margin, r.x_max + margin, r.y_min - margin,
                                      r.y_max + margin)

@@ -359,6 +359,14 @@ def main(argv: list[str] | None = None) -> int:
           "respawn to alive " + ", ".join(f"{n} {s:.2f} s" for n, s in r["rejoin"].items())
           + f"; at the recorder's kill its last record was {r['recorder_lost_ms']:.1f} ms "
           "of wall time older")
+    from smc.app.flood import flood
+
+    f = flood()
+    print(f"flood (random bytes on vehicle 1's state key at {f['rate'] / 1e3:.0f}k msg/s, one "
+          f"process on this machine; bimodal, 2 vehicles, x10, 60 s): replans kept "
+          f"{100 * f['replans_kept']:.0f} %, states kept {100 * f['states_kept']:.0f} % of "
+          f"the fault-free run; goal >= 95 % of both at 500k msg/s: "
+          f"{'met' if min(f['replans_kept'], f['states_kept']) >= 0.95 else 'not met'}")
     return 0
 
 

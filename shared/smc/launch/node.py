@@ -120,7 +120,10 @@ def run(service_class: type[Service], args) -> int:
         gc.collect()
         gc.freeze()
         loop.run(stop)
-        log.info("stopping")
+        # what was received before the stop is still handled (the recorder writes it),
+        # then the service stops
+        drained = loop.drain(DRAIN_TIMEOUT)
+        log.info("stopping%s", f" (handled {drained} queued event(s) first)" if drained else "")
         try:
             service.stop()
         finally:
@@ -130,3 +133,4 @@ def run(service_class: type[Service], args) -> int:
 
 
 SHUTDOWN_TIMEOUT = 8.0  # s: a clean stop takes milliseconds; past this, say so and exit
+DRAIN_TIMEOUT = 5.0  # s to handle what was queued before the stop (within the above)

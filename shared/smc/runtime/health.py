@@ -57,9 +57,15 @@ class HealthReporter:
     def counts(self) -> dict[str, int]:
         decoded = {f"{kind}: not a valid message": n
                    for kind, n in self.ctx.bus.codec.rejected.items()}
-        return {**decoded, **self.ctx.rejections.by_reason()}
+        dropped = {f"{kind}: dropped, queue full": n
+                   for kind, n in getattr(self.ctx.bus, "overflow", {}).items()}
+        return {**decoded, **dropped, **self.ctx.rejections.by_reason()}
 
     def __call__(self) -> None:
+        bus = self.ctx.bus
+        if not (self.ctx.rejections.counts or bus.codec.rejected
+                or getattr(bus, "overflow", None)):
+            return  # the common case, called every tick: nothing was ever turned away
         counts = self.counts()
         now = self.ctx.clock.now()
         if not counts or tuple(counts.items()) == self._last:
@@ -69,4 +75,5 @@ class HealthReporter:
         self._last, self._last_t = tuple(counts.items()), now
         self.ctx.bus.publish(self.ctx.keys.health(self.role, self.ctx.ident), Health(
             role=self.role, ident=self.ctx.ident, t=now, rejected=counts,
-            keys=self.ctx.rejections.by_key()))
+            keys=self.ctx.rejections.by_key(),
+            superseded=dict(getattr(self.ctx.bus, "superseded", {}))))

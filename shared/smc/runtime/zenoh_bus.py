@@ -18,10 +18,32 @@ from pathlib import Path
 
 import zenoh
 
-from smc.messages import ENCODING, Codec
+from smc.messages import (
+    ENCODING,
+    Codec,
+    Health,
+    Look,
+    MissionStart,
+    MissionStatus,
+    TargetBeliefs,
+    TrajectoryCommand,
+    TruePose,
+    VehicleState,
+)
 from smc.runtime.bus import AliveHandler, Answer, Bus, Clock, Handler, Timer
+from smc.runtime.mailbox import Mailbox
 
 log = logging.getLogger(__name__)
+
+# How many samples of one key wait for a service's loop, by kind: only the newest matters
+# for a command, a pose, beliefs, the start; a coordinator counts every state report as
+# coverage (a few may wait while it replans); fusion must not lose a look; the recorder
+# (kind None: everything) keeps a deep backlog and drains it at stop.
+DEPTH: dict[type | None, int] = {TrajectoryCommand: 1, TruePose: 1, TargetBeliefs: 1,
+                                 MissionStart: 1, VehicleState: 8, MissionStatus: 16,
+                                 Health: 4, Look: 64, None: 4096}
+DEFAULT_DEPTH = 16
+BATCH = 64  # samples a loop turn takes from one mailbox before timers get a look in
 
 
 # -- configuration ----------------------------------------------------------------------
@@ -117,6 +139,21 @@ class EventLoop:
             if item is not None:
                 self._call(*item)
 
+    def drain(self, timeout: float) -> int:
+        """After run(): what is still queued (messages received before the stop), until
+        none is left or `timeout` wall seconds pass; timers no longer fire. Returns how
+        many callbacks it ran."""
+        deadline, n = time.monotonic() + timeout, 0
+        while time.monotonic() < deadline:
+            try:
+                item = self._q.get_nowait()
+            except queue.Empty:
+                return n
+            if item is not None:
+                self._call(*item)
+                n += 1
+        return n
+
     def _call(self, fn, args) -> None:
         try:
             fn(*args)
@@ -181,6 +218,7 @@ class ZenohBus(Bus):
         self.codec = Codec()
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._declared: list = []
+        self._boxes: list[tuple[type | None, Mailbox]] = []
 
     def publish(self, key: str, msg) -> None:
         self.publish_raw(key, self.codec.encode(msg))
@@ -194,12 +232,45 @@ class ZenohBus(Bus):
         pub.put(data)
 
     def subscribe(self, keyexpr: str, kind: type | None, handler: Handler) -> None:
-        post, deliver = self.loop.post, self._deliver
+        """Samples are decoded where they arrive (what fails is counted there and never
+        queued), then wait in a bounded mailbox (smc.runtime.mailbox) of DEPTH[kind] per
+        key, served to the loop a batch at a time, keys in turn."""
+        box = Mailbox(DEPTH.get(kind, DEFAULT_DEPTH))
+        self._boxes.append((kind, box))
+        post, decode, call = self.loop.post, self.codec.decode, self.loop._call
+
+        def drain() -> None:
+            batch, more = box.take(BATCH)
+            if more:
+                post(drain)  # after what else is waiting: timers and other keys get a turn
+            for key, msg in batch:
+                call(handler, (key, msg))  # a handler's bug costs that message alone
 
         def on_sample(sample: zenoh.Sample) -> None:
-            post(deliver, str(sample.key_expr), sample.payload.to_bytes(), kind, handler)
+            key = str(sample.key_expr)
+            msg = decode(sample.payload.to_bytes(), kind, where=key)
+            if msg is not None and box.put(key, msg):
+                post(drain)
 
         self._declared.append(self.session.declare_subscriber(keyexpr, on_sample))
+
+    @property
+    def overflow(self) -> dict[str, int]:
+        """Samples each kind's mailboxes dropped for want of room (a flood, or a loop
+        behind)."""
+        return self._per_kind("dropped")
+
+    @property
+    def superseded(self) -> dict[str, int]:
+        """Samples replaced by a newer one of their key before the loop took them."""
+        return self._per_kind("superseded")
+
+    def _per_kind(self, what: str) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for kind, box in self._boxes:
+            name = kind.__name__ if kind is not None else "message"
+            out[name] = out.get(name, 0) + getattr(box, what)
+        return {k: v for k, v in out.items() if v}
 
     def _deliver(self, key: str, data: bytes, kind, handler: Handler) -> None:
         msg = self.codec.decode(data, kind, where=key)

@@ -286,7 +286,8 @@ class TrustSpec(_Spec):
     whatever it is told. Times in mission seconds, lengths in the scenario's units."""
 
     # the vehicle's own fence when [safety] has none: the region grown by this much
-    # (default: two turning radii, 2 v_max / max|omega|, room to turn back from anywhere)
+    # (default: three turning radii, 3 v_max / max|omega|: a half-turn begun at the edge,
+    # and one more radius)
     fence_margin: float | None = None
     plausible_margin: float | None = None  # a state may lie this far beyond the fence
     # (default: one turning radius: tracking error, a vehicle flying in from its launch point)
