@@ -211,6 +211,10 @@ def test_smc_run_secure_flies_and_keeps_its_secrets(tmp_path):
     assert not [s for s in secrets if s in said]
     for f in (out / "secure").rglob("*"):
         assert (f.stat().st_mode & 0o077) == 0, f
+    assert not (out / "secure" / "tls" / "ca-key.pem").exists()  # nothing more to sign
+    assert (out / "secure" / "tls" / "ca-cert.pem").exists()
+    for f in [out / "mission.mcap", out / "logs", *(out / "logs").iterdir()]:
+        assert (f.stat().st_mode & 0o077) == 0, f  # the log and the record: ours alone
     left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
     assert not left.stdout.split()
 

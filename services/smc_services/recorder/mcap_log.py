@@ -13,6 +13,7 @@ from __future__ import annotations
 import glob
 import json
 import logging
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,7 +52,9 @@ class McapSink:
         # exclusive: never replaces a segment. Buffered, and flushed after every record
         # (mcap wraps an unbuffered file in a BufferedWriter of its own that it never
         # flushes: the footer and the last 8 KiB were lost even at a clean close)
-        self._file = open(self.path, "xb")  # noqa: SIM115 (closed in close())
+        # 0600: the log holds every position flown and the mission's scenario
+        fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)  # exclusive
+        self._file = os.fdopen(fd, "wb")  # noqa: SIM115 (closed in close())
         self._w = Writer(self._file, compression=CompressionType.NONE, use_chunking=False)
         self._w.start(profile="", library="smc-search")
         self._enc = msgspec.json.Encoder()

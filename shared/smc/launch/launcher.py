@@ -86,9 +86,14 @@ class Launch:
     # -- processes ---------------------------------------------------------------------------
     def spawn(self, name: str, argv: list[str], role: str = "", ident: int = 0,
               restarts: int = 0) -> Proc:
-        self.log_dir.mkdir(parents=True, exist_ok=True)
+        """Start a process, its output into logs/NAME.log (the folder 0700, the log 0600:
+        a log names keys, hosts and the mission)."""
+        self.log_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
+        os.chmod(self.log_dir, 0o700)
         log = self.log_dir / f"{name}.log"
-        with open(log, "ab" if restarts else "wb") as f:  # a restart appends to its log
+        flags = os.O_WRONLY | os.O_CREAT | (os.O_APPEND if restarts else os.O_TRUNC)
+        with os.fdopen(os.open(log, flags, 0o600), "ab" if restarts else "wb") as f:
+            os.fchmod(f.fileno(), 0o600)  # a restart appends to its log
             if restarts:
                 f.write(f"--- restart {restarts} of {name} ---\n".encode())
                 f.flush()
@@ -206,6 +211,9 @@ class ProcessMission:
             # secrets under out/secure (mode 0600), none in a log or on a command line.
             sec = self.security = security.make_profile(out / "secure", mission,
                                                         eff.vehicles.count)
+            # the CA signed the router's certificate; nothing else will be signed for this
+            # run, so its private key goes now rather than stay on disk
+            sec.certs.ca_key.unlink(missing_ok=True)
             self.endpoint = f"tls/127.0.0.1:{free_port()}"
             self.launch.router_config = security.write_private_config(
                 sec.dir / "zenoh-router.json5",
