@@ -152,3 +152,22 @@ def test_search_runs_over_zenoh_too(tmp_path, reap):
     _, messages = read_mcap(out / "mission.mcap")
     looks = [m for _, _, m in messages if type(m).__name__ == "Look"]
     assert len(looks) >= 50  # one a second, empty ones included
+
+
+def test_a_frozen_coordinator_fails_the_run_and_says_why(tmp_path, reap):
+    """SIGSTOP for 2.5 s of wall time (50 mission s at x20) of a 60 s mission: the vehicles
+    loiter meanwhile; the run says which figure fell short and exits 1, not 0."""
+    out = tmp_path / "run"
+    p = smc_run(out, duration="60")
+    reap.append(p)
+    assert wait_for(lambda: started(out)), "mission never started"
+    victim = subprocess.run(["pgrep", "-f", f"smc_services.coordinator --scenario {out}"],
+                            capture_output=True, text=True).stdout.split()
+    assert victim
+    os.kill(int(victim[0]), signal.SIGSTOP)
+    time.sleep(2.5)
+    os.kill(int(victim[0]), signal.SIGCONT)
+    stdout, stderr = p.communicate(timeout=120)
+    assert p.returncode == 1, (stdout, stderr)
+    assert "smc: error: replans:" in stderr and "expected in 60 s of mission" in stderr
+    assert (out / "trajectory.csv").exists()  # what was flown is exported all the same

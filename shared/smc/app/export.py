@@ -194,7 +194,9 @@ def write_outputs(messages, mission: Mission, out: Path, title: str = "") -> dic
     if targets or final_beliefs(messages) and final_beliefs(messages).tracks:
         _write_search(out, messages, targets, mission, tracks, title)
     return {"vehicles": tracks.vehicles, "phi": phi, "t": t, "tracking_error": err,
-            "replans": status[-1].replans if status else 0, "rejected": rejections(messages)}
+            "replans": status[-1].replans if status else 0, "rejected": rejections(messages),
+            "states": {v: len(a) for v, a in tracks.by_vehicle.items()},
+            "flown": max((a[-1, 0] for a in tracks.by_vehicle.values()), default=0.0)}
 
 
 def rejections(messages) -> dict[str, dict[str, int]]:

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from smc import scenario as scenarios
-from smc.app import outdir
+from smc.app import errors, outdir
 from smc.app.errors import UsageError
 from smc.runtime import roles
 
@@ -111,6 +111,29 @@ def duration_of(sc: scenarios.Scenario, asked: float | None) -> float:
     return asked
 
 
+WARN, FAIL = 0.95, 0.8  # fractions of the expected replans and states
+
+
+def _say_health(summary: dict, sc: scenarios.Scenario, n: int, flown: float) -> bool:
+    """Named warnings for replans or states that fell short of what `flown` s of mission
+    should have given; True (the mission failed) below FAIL of either, or a vehicle with
+    no state at all."""
+    failed = False
+    want = flown / sc.mission.replan_period
+    got = summary.get("replans", 0)
+    checks = [("replans", got, want)]
+    checks += [(f"states of vehicle {v}", summary.get("states", {}).get(v, 0),
+                flown * sc.vehicle_sim.state_rate) for v in range(n)]
+    for what, got, want in checks:
+        if want >= 1 and got < WARN * want:
+            bad = got < FAIL * want
+            failed |= bad
+            print(f"smc: {'error' if bad else 'warning'}: {what}: {got} of the {want:.0f} "
+                  f"expected in {flown:g} s of mission ({100 * got / want:.0f} %)",
+                  file=sys.stderr)
+    return failed
+
+
 def _say_rejections(summary: dict) -> None:
     """What the services' gates turned away (their Health reports), one line each."""
     for name, counts in summary.get("rejected", {}).items():
@@ -168,17 +191,22 @@ def run(args) -> int:
         print(f"smc: error: {e}", file=sys.stderr)
         if (out / "mission.mcap").exists():
             _export_quietly(out)
-        return 1
+        return errors.MISSION_FAILED
     wall = time.perf_counter() - wall
     bar.close()
     summary = export_mcap(launch.mcap, out)
     phi = summary["phi"]
     phi_text = f"phi {phi[0]:.3g} -> {phi[-1]:.3g}" if len(phi) else "no metric"
-    print(f"{sc.name}: {n} vehicle(s) over Zenoh, {duration:g} s of mission at x{args.speed:g} "
+    flown = min(duration, summary["flown"]) if interrupted else duration
+    print(f"{sc.name}: {n} vehicle(s) over Zenoh, {flown:g} s of mission"
+          f"{f' of {duration:g}, interrupted' if interrupted else ''} at x{args.speed:g} "
           f"in {wall:.1f} s wall; {phi_text}{_tracking_text(summary)}; "
           f"log {launch.mcap}; wrote {out}/")
     _say_rejections(summary)
-    return 130 if interrupted else 0
+    failed = _say_health(summary, sc, n, flown)
+    if interrupted:
+        return errors.INTERRUPTED
+    return errors.MISSION_FAILED if failed else errors.OK
 
 
 def _export_quietly(out: Path) -> None:
