@@ -61,3 +61,17 @@ def test_an_earlier_run_is_kept_unless_forced(tmp_path):
     assert forced.returncode == 0, forced.stderr
     assert (out / "trajectory.csv").read_bytes() != before
     assert (out / "notes.txt").read_text() == "mine"  # not ours: left alone
+
+
+def test_smc_start_without_a_config_or_a_router(tmp_path):
+    missing = smc("start", "--scenario", "bimodal", "--zenoh", str(tmp_path / "none.json5"),
+                  "--mission", "m")
+    one_line_error(missing, "--zenoh", "no such Zenoh config file")
+    from smc.launch.launcher import free_port
+    from smc.runtime import zenoh_bus as zb
+
+    cfg = zb.write_config(tmp_path / "c.json5",
+                          zb.client_config(f"tcp/127.0.0.1:{free_port()}"))  # nobody there
+    down = smc("start", "--scenario", "bimodal", "--zenoh", str(cfg), "--mission", "m")
+    assert down.returncode == 3, down.stderr
+    assert "no Zenoh session" in down.stderr and "Traceback" not in down.stderr

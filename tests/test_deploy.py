@@ -7,6 +7,7 @@ import os
 import re
 import subprocess
 import sys
+import time
 import tomllib
 from pathlib import Path
 
@@ -76,6 +77,10 @@ def _router_config(tmp: Path, port: int) -> Path:
     return p
 
 
+def _peek(path) -> str:
+    return path.read_text() if path.exists() else ""
+
+
 @pytest.mark.zenoh
 def test_service_by_service_deployment(tmp_path):
     port = free_port()
@@ -83,6 +88,7 @@ def test_service_by_service_deployment(tmp_path):
     env = dict(os.environ)
     common = ["--scenario", "bimodal", "--zenoh", str(client_cfg), "--mission", "field"]
     procs: list[Proc] = []
+    starters: list[subprocess.Popen] = []
 
     def start(name, argv):
         log = tmp_path / f"{name}.log"
@@ -102,13 +108,28 @@ def test_service_by_service_deployment(tmp_path):
         for i in range(2):
             start(f"vehicle-sim-{i}", [str(BIN / "smc-vehicle-sim"), *common, "--id", str(i)])
             start(f"atr-sensor-{i}", [str(BIN / "smc-atr-sensor"), *common, "--id", str(i)])
-        starter = subprocess.run(
+        starter = subprocess.Popen(
             [str(BIN / "smc"), "start", *common, "--speed", "20", "--duration", "30",
-             "--timeout", "90"], capture_output=True, text=True, timeout=180, env=env)
-        assert starter.returncode == 0, starter.stderr
-        assert "mission field started" in starter.stdout
+             "--timeout", "90"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            env=env, stdin=subprocess.DEVNULL)
+        starters.append(starter)
+        time.sleep(0.5)
+        while starter.poll() is None and "starts" not in _peek(tmp_path / "coordinator.log"):
+            time.sleep(0.1)
+        second = subprocess.run(  # while the first runs: refused, named
+            [str(BIN / "smc"), "start", *common, "--speed", "20", "--timeout", "30"],
+            capture_output=True, text=True, timeout=120, env=env, stdin=subprocess.DEVNULL)
+        assert second.returncode == 1, (second.stdout, second.stderr)
+        assert "mission field is already running" in second.stderr
+        out, err = starter.communicate(timeout=180)
+        assert starter.returncode == 0, err
+        assert "mission field started" in out
         assert not [p.name for p in procs if p.popen.poll() is not None]
     finally:
+        for st in starters:
+            if st.poll() is None:
+                st.kill()
+                st.wait()
         for p in reversed(procs):
             if p.popen.poll() is None:
                 p.popen.terminate()

@@ -230,17 +230,32 @@ def start(args) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    station = ZenohStation(zb.load_config(args.zenoh), args.mission)
+    try:
+        station = ZenohStation(zb.load_config(args.zenoh), args.mission)
+    except (FileNotFoundError, ValueError) as e:
+        raise UsageError(f"--zenoh: {e}") from None
+    except Exception as e:  # zenoh's error: no router at the configured endpoint
+        print(f"smc: error: no Zenoh session with {args.zenoh}: {e}", file=sys.stderr)
+        return errors.NO_ZENOH
     try:
         keys = station.keys
+        station.ask_started()
         want = {keys.alive(r, i) for r, i in roles.services(n)}
         deadline = time.monotonic() + args.timeout
         while station.missing(want):
             if stop.is_set() or time.monotonic() > deadline:
                 print(f"smc: error: not alive: {sorted(station.missing(want))}",
                       file=sys.stderr)
-                return 1
+                return errors.MISSION_FAILED
             stop.wait(0.2)
+        stop.wait(0.5)  # the other station's answer, if there is one
+        if station.running is not None:
+            r = station.running
+            print(f"smc: error: mission {args.mission} is already running (started at "
+                  f"{time.strftime('%H:%M:%S', time.localtime(r.wall_start))}, x{r.speed:g}, "
+                  f"{r.duration:g} s); give another --mission, or stop that one",
+                  file=sys.stderr)
+            return errors.MISSION_FAILED
         station.start_mission(args.speed, duration)
         print(f"mission {args.mission} started (x{args.speed:g}, {duration:g} s)")
         while not stop.is_set() and station.mission_time() < duration:

@@ -39,6 +39,18 @@ class Station:
         bus.subscribe(self.keys.status(), MissionStatus, self._on_status)
         bus.declare_queryable(self.keys.start(), lambda _key: self._start)
 
+    def ask_started(self) -> None:
+        """Ask whether another station already started this mission (its answer comes
+        to `running`)."""
+        self.bus.query(self.keys.start(), MissionStart, self._on_started)
+
+    def _on_started(self, _key: str, msg: MissionStart) -> None:
+        if msg.mission == self.mission and msg is not self._start:
+            with self._lock:
+                self.running = msg
+
+    running: MissionStart | None = None  # a start another station announced
+
     def missing(self, want: set[str]) -> set[str]:
         with self._lock:
             return want - self.alive
