@@ -4,8 +4,8 @@ whether it can be true now, for this mission:
 
 - mission time within a window of the receiver's clock: not later than now plus
   [trust] future_tolerance (a peer with a bad clock, or a forged stamp that would latch);
-- positions within the vehicle fence plus [trust] plausible_margin, altitudes within the
-  altitude band plus the same margin;
+- positions within the vehicle fence plus [trust] plausible_margin, altitudes from the
+  ground to the top of the altitude band plus the same margin;
 - speeds and yaw rates within the airframe's limits times [trust] speed_factor, rate_factor
   (a yaw rate within the turn-rate limit, or what the acceleration limit gives at the speed);
 - a command: issued neither in the future nor older than the vehicle's command timeout,
@@ -60,7 +60,7 @@ class Gates:
         airspeed = max(lim.v_max, sim.speed_max)
         return cls(
             fence=fence, plausible=fence.grown(margin),
-            z_range=(min(band[0], *mission.start_z) - margin, band[1] + margin),
+            z_range=(-margin, max(band[1], *mission.start_z) + margin),  # the ground too
             speed_max=trust.speed_factor * (airspeed + sim.wind_speed + 4 * sim.gust_sigma),
             rate_max=trust.rate_factor * max(sim.turn_rate_max, lim.w_max, -lim.w_min),
             accel_max=trust.rate_factor * max(sim.accel_max, lim.v_max * lim.w_max),

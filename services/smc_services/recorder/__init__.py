@@ -9,11 +9,14 @@
                 a new segment (LOG.1.mcap, ...) and never overwrites; `smc export LOG.mcap`
                 reads every segment in order.
 
-In the in-process simulator the same service writes to a `MemorySink` instead.
+Once a vehicle's landing is recorded, its states while it stays landed are not: the log
+stops growing when the mission is over. In the in-process simulator the same service
+writes to a `MemorySink` instead.
 """
 
 from __future__ import annotations
 
+from smc.messages import TruePose, VehicleState
 from smc.runtime.service import Context, Service
 from smc_services.recorder.mcap_log import McapSink
 
@@ -34,6 +37,8 @@ class Recorder(Service):
             ctx.log.info("recording into %s", sink.path)
         self.sink = sink
         self.count = 0
+        self.landed: set[int] = set()  # vehicles whose landing is recorded
+        self.after_landing = 0  # their states not recorded since
         # before the go the clock does not run: what comes is stamped when it starts (a
         # restarted recorder joins mid-mission; its first messages are not at time 0)
         self._early: list | None = []
@@ -45,10 +50,27 @@ class Recorder(Service):
 
     def on_message(self, key: str, msg) -> None:
         self.count += 1
+        if self._still_landed(msg):
+            self.after_landing += 1
+            return
         if self._early is not None:
             self._early.append((self.sink.write, key, msg))
         else:
             self.sink.write(self.ctx.clock.now(), key, msg)
+
+    def _still_landed(self, msg) -> bool:
+        """A landed vehicle's state (and resting pose) once its landing is recorded: not
+        recorded again, so the log stops growing when the mission is over. Any state not
+        landed resumes it (a forged 'landed' cannot silence a flying vehicle)."""
+        if isinstance(msg, VehicleState):
+            if msg.mode != "landed":
+                self.landed.discard(msg.vehicle)
+                return False
+            if msg.vehicle in self.landed:
+                return True
+            self.landed.add(msg.vehicle)
+            return False
+        return isinstance(msg, TruePose) and msg.vehicle in self.landed and msg.speed == 0.0
 
     def on_alive(self, key: str, alive: bool) -> None:
         if self._early is not None:

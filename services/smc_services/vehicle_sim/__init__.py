@@ -5,7 +5,8 @@
                 smc/<m>/sim/vehicle/<id>/truth   TruePose (sim-only: sensor and record)
     parameters  [vehicle_sim]: gains, lag, limits, wind, noise, latency, command_timeout;
                 [vehicles]: start pose, altitude layer Z_d, v_max (return speed);
-                [mission] duration: the flight time T_f
+                [mission] duration: the flight time T_f (or the shorter mission the
+                launcher announced): then it returns to its start and lands
 
 Modes, as PX4's failsafes: waiting (no command yet, holds its velocity), tracking, loiter
 (command stale for longer than command_timeout: holds where it is), rtl (T_f spent: returns
@@ -45,7 +46,6 @@ class VehicleSim(Service):
             raise ValueError(f"vehicle id {i} outside 0..{m.n_vehicles - 1} of the scenario")
         self.spec = m.scenario.vehicle_sim
         self.params = ap.params_vector(self.spec)
-        self.flight_time = m.scenario.mission.duration  # T_f
         self.cruise = m.limits.v_max
         self.rng = ctx.rng(self.role)
         wind_dir = self.rng.uniform(-math.pi, math.pi)
@@ -207,7 +207,7 @@ class VehicleSim(Service):
         prev = self.mode
         if prev == "landed":
             return prev
-        if t >= self.flight_time - 1e-9:
+        if t >= self.ctx.end - 1e-9:  # the mission's end (at most T_f): home and land
             near = math.hypot(s[ap.X] - self.home[0], s[ap.Y] - self.home[1]) < 2.0
             mode = "landing" if prev == "landing" or near else "rtl"
         else:

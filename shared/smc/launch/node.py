@@ -105,6 +105,8 @@ def run(service_class: type[Service], args) -> int:
                 return
             started.set()
             clock.start(ms.wall_start, ms.speed)
+            if 0 < ms.duration < mission.duration:  # a shorter mission than T_f
+                service.ctx.duration = ms.duration
             if state is not None:
                 state.run = ms.wall_start  # this run's checkpoints, no other's
             loop.call_at_wall(ms.wall_start, service.start)

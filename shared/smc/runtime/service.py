@@ -34,12 +34,20 @@ class Context:
     options: dict = field(default_factory=dict)  # service-specific (e.g. the recorder's path)
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("smc"))
     state: Checkpoints | None = None  # this process's checkpoint (file or memory), if any
+    # when the mission ends (mission s): the launcher's MissionStart says, within the
+    # scenario's T_f; until it does, the mission model's (T_f, or smc sim --duration)
+    duration: float | None = None
     rejections: Rejections = field(init=False)
     gates: Gates = field(init=False)  # the plausibility gates of this mission (smc.gates)
 
     def __post_init__(self) -> None:
         self.rejections = Rejections(self.log)
         self.gates = Gates.of(self.mission)
+
+    @property
+    def end(self) -> float:
+        """Mission time at which this mission ends: vehicles return and land then."""
+        return self.mission.duration if self.duration is None else self.duration
 
     def rng(self, role: str) -> np.random.Generator:
         """A generator seeded by (mission seed, role, id): reproducible and independent.
