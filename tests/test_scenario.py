@@ -1,6 +1,8 @@
 """Scenario files: the shipped cases carry the paper's nominal values, and a wrong file
 fails with a message naming the file, the field and what was expected."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -113,3 +115,16 @@ def test_grid_prior_wrong_shape(tmp_path):
 def test_unknown_scenario_name_lists_shipped():
     with pytest.raises(ScenarioError, match="shipped: .*bimodal"):
         scenario.load("no-such-scenario")
+
+
+@pytest.mark.parametrize("toml, where", [
+    ('[[vehicles.start]]\nx = nan\ny = 1.0\n', "vehicles.start[0].x"),
+    ('[[vehicles.start]]\nx = 1.0\ny = 1.0\nz = inf\n', "vehicles.start[0].z"),
+    ('[[prior.zero_zones]]\npolygon = [[0.0, 0.0], [nan, 1.0], [1.0, 1.0]]\n',
+     "prior.zero_zones[0].polygon"),
+    ('[safety]\ngeofence = [[0.0, 0.0], [inf, 0.0], [1.0, 1.0]]\n', "safety.geofence"),
+    ('[targets]\npositions = [{x = nan, y = 1.0}]\n', "targets.positions[0].x"),
+])
+def test_non_finite_values_anywhere_are_errors_naming_the_field(toml, where):
+    with pytest.raises(scenario.ScenarioError, match=re.escape(where)):
+        scenario.loads('name = "x"\n' + toml, source="bad.toml")

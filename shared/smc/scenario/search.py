@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from smc.scenario.sections import Pair, _Spec
+from smc.scenario.sections import Pair, _finite, _polygon, _Spec
 
 
 class DetectZoneSpec(_Spec):
@@ -16,8 +16,7 @@ class DetectZoneSpec(_Spec):
     name: str = ""
 
     def __post_init__(self) -> None:
-        if len(self.polygon) < 3:
-            raise ValueError(f"polygon: expected at least 3 vertices, got {len(self.polygon)}")
+        _polygon("polygon", self.polygon)
         if not 0 <= self.p_detect <= 1:
             raise ValueError(f"p_detect: expected a probability, got {self.p_detect}")
 
@@ -61,6 +60,9 @@ class TargetSpec(_Spec):
     x: float
     y: float
     adversarial: bool = False
+
+    def __post_init__(self) -> None:
+        _finite(self, "x", "y")
 
 
 class TargetsSpec(_Spec):

@@ -25,6 +25,22 @@ class _Spec(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     pass
 
 
+def _polygon(name: str, poly: list[Pair]) -> None:
+    """At least 3 vertices, every coordinate finite."""
+    if len(poly) < 3:
+        raise ValueError(f"{name}: expected at least 3 vertices, got {len(poly)}")
+    for i, (x, y) in enumerate(poly):
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError(f"{name}: vertex {i} ({x}, {y}): expected finite coordinates")
+
+
+def _finite(spec, *names: str) -> None:
+    for name in names:
+        v = getattr(spec, name)
+        if v is not None and not math.isfinite(v):
+            raise ValueError(f"{name}: expected a finite number, got {v}")
+
+
 class RegionSpec(_Spec):
     """The rectangular search region and its grid (eq. 34). Need not be square or at 0."""
 
@@ -75,8 +91,7 @@ class ZoneSpec(_Spec):
     name: str = ""
 
     def __post_init__(self) -> None:
-        if len(self.polygon) < 3:
-            raise ValueError(f"polygon: expected at least 3 vertices, got {len(self.polygon)}")
+        _polygon("polygon", self.polygon)
 
 
 class PriorSpec(_Spec):
@@ -105,6 +120,9 @@ class StartSpec(_Spec):
     y: float
     heading: float = 0.0
     z: float | None = None  # start altitude; default: the vehicle's layer (it climbs to it)
+
+    def __post_init__(self) -> None:
+        _finite(self, "x", "y", "heading", "z")
 
 
 class VehiclesSpec(_Spec):
@@ -245,7 +263,8 @@ class SafetySpec(_Spec):
         if self.geofence and self.geofence_margin is not None:
             raise ValueError("geofence: give either a polygon or geofence_margin, not both")
         if self.geofence:
-            if len(self.geofence) < 3 or not _convex(self.geofence):
+            _polygon("geofence", self.geofence)
+            if not _convex(self.geofence):
                 raise ValueError("geofence: expected a convex polygon of at least 3 vertices")
         if self.geofence_margin is not None and not (
                 math.isfinite(self.geofence_margin) and self.geofence_margin >= 0):
