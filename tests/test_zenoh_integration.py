@@ -179,7 +179,11 @@ def test_the_gates_and_the_fence_hold_against_a_plain_zenoh_peer(mission):
     sc, messages = read_mcap(mission.launch.mcap)
     health = {(m.role, m.ident): m for _, _, m in messages if type(m).__name__ == "Health"}
     coord = health[("coordinator", 0)].rejected
-    assert coord == {"VehicleState: stamped in the future": sent}, (coord, sent)
+    # every forged state turned away; a loaded machine may also have made the inbox of
+    # vehicle 1's key (8 deep) drop a sample, which is counted apart
+    assert coord["VehicleState: stamped in the future"] == sent, (coord, sent)
+    assert set(coord) <= {"VehicleState: stamped in the future",
+                          "VehicleState: dropped, queue full"}, coord
     # commands are newest-wins: one of two put back to back may be superseded unseen
     h = health[("vehicle-sim", 0)]
     vehicle = h.rejected
