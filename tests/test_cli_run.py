@@ -48,6 +48,15 @@ def started(out) -> bool:
     return log.exists() and "starts" in log.read_text()
 
 
+def coordinator_once_started(out) -> int:
+    """The pid of the run's coordinator, once the mission has started."""
+    assert wait_for(lambda: started(out)), "mission never started"
+    found = subprocess.run(["pgrep", "-f", f"smc_services.coordinator --scenario {out}"],
+                           capture_output=True, text=True).stdout.split()
+    assert found
+    return int(found[0])
+
+
 @pytest.fixture
 def reap(tmp_path):
     """Kills what a test left running, also when it failed: the launchers it started and
@@ -107,11 +116,8 @@ def test_a_dead_service_fails_the_run_by_name(tmp_path, reap):
     out = tmp_path / "run"
     p = smc_run(out, duration="600")
     reap.append(p)
-    assert wait_for(lambda: started(out)), "mission never started"
-    victim = subprocess.run(["pgrep", "-f", f"smc_services.coordinator --scenario {out}"],
-                            capture_output=True, text=True).stdout.split()
-    assert victim
-    os.kill(int(victim[0]), signal.SIGKILL)
+    victim = coordinator_once_started(out)
+    os.kill(victim, signal.SIGKILL)
     stdout, stderr = p.communicate(timeout=60)
     assert p.returncode == 1
     assert "service coordinator exited unexpectedly" in stderr
@@ -160,13 +166,10 @@ def test_a_frozen_coordinator_fails_the_run_and_says_why(tmp_path, reap):
     out = tmp_path / "run"
     p = smc_run(out, duration="60")
     reap.append(p)
-    assert wait_for(lambda: started(out)), "mission never started"
-    victim = subprocess.run(["pgrep", "-f", f"smc_services.coordinator --scenario {out}"],
-                            capture_output=True, text=True).stdout.split()
-    assert victim
-    os.kill(int(victim[0]), signal.SIGSTOP)
+    victim = coordinator_once_started(out)
+    os.kill(victim, signal.SIGSTOP)
     time.sleep(2.5)
-    os.kill(int(victim[0]), signal.SIGCONT)
+    os.kill(victim, signal.SIGCONT)
     stdout, stderr = p.communicate(timeout=120)
     assert p.returncode == 1, (stdout, stderr)
     assert "smc: error: replans:" in stderr and "expected in 60 s of mission" in stderr
