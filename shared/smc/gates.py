@@ -53,7 +53,7 @@ class Gates:
         sc = mission.scenario
         trust, vs, sim = sc.trust, sc.vehicles, sc.vehicle_sim
         lim = mission.limits
-        radius = lim.v_max / max(abs(lim.w_min), abs(lim.w_max))  # a turning radius
+        radius = lim.turning_radius
         fence = mission.vehicle_fence
         margin = radius if trust.plausible_margin is None else trust.plausible_margin
         band = vs.altitude

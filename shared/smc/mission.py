@@ -66,7 +66,7 @@ class Mission:
             return ConvexFence.from_vertices(poly)
         margin = self.scenario.trust.fence_margin
         if margin is None:
-            margin = 3 * self.limits.v_max / max(abs(self.limits.w_min), abs(self.limits.w_max))
+            margin = 3 * self.limits.turning_radius
         r = self.region
         return ConvexFence.rectangle(r.x_min - margin, r.x_max + margin, r.y_min - margin,
                                      r.y_max + margin)

@@ -61,6 +61,11 @@ class Limits:
         if self.c_v < 0 or self.c_w < 0:
             raise ValueError("damping coefficients must be non-negative")
 
+    @property
+    def turning_radius(self) -> float:
+        """v_max / max |omega|: the tightest circle flown at full speed (the fences' unit)."""
+        return self.v_max / max(abs(self.w_min), abs(self.w_max))
+
     def scaled(self, L: float) -> np.ndarray:
         """Kernel parameter vector in the scaled frame (lengths / L)."""
         return np.array([

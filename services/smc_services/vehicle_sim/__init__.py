@@ -77,9 +77,7 @@ class VehicleSim(Service):
         # its own fence, which no command can leave: a command that would is refused (the
         # gate), and it loiters no closer than a turning radius to the fence's edge
         self.fence = ctx.gates.fence
-        self.inner = self.fence.grown(-min(m.limits.v_max / max(abs(m.limits.w_min),
-                                                                abs(m.limits.w_max)),
-                                           _inradius(self.fence)))
+        self.inner = self.fence.grown(-min(m.limits.turning_radius, _inradius(self.fence)))
         ctx.bus.subscribe(ctx.keys.command(i), TrajectoryCommand,
                           self.gated(ctx.gates.command, self.on_command))
 
@@ -215,7 +213,7 @@ class VehicleSim(Service):
             fresh = since <= self.spec.command_timeout
             if self.active is not None and fresh and t <= self.active[0][-1]:
                 mode = "tracking"
-            elif self.active is None and fresh and self.inner.contains(s[ap.X], s[ap.Y]):
+            elif self.active is None and fresh and self.inner.contains_point(s[ap.X], s[ap.Y]):
                 mode = "waiting"  # no command in effect yet: keep flying as we are
             else:
                 mode = "loiter"
@@ -254,13 +252,13 @@ class VehicleSim(Service):
     def _inside(self, x: float, y: float) -> tuple[float, float]:
         """Where to loiter from (x, y): there, or if that is too near the fence or beyond
         it, the nearest point towards the fence's centre that is not."""
-        if self.inner.contains(x, y):
+        if self.inner.contains_point(x, y):
             return (x, y)
         cx, cy = self.fence.vertices.mean(axis=0)  # inside a convex fence
         lo, hi = 0.0, 1.0  # fraction of the way to the centre: hi inside, lo not
         for _ in range(40):
             mid = 0.5 * (lo + hi)
-            if self.inner.contains(x + mid * (cx - x), y + mid * (cy - y)):
+            if self.inner.contains_point(x + mid * (cx - x), y + mid * (cy - y)):
                 hi = mid
             else:
                 lo = mid

@@ -1,7 +1,7 @@
 """The ground station of a mission, on the Bus: it watches liveliness and mission status,
 announces mission time 0 (MissionStart: a wall-clock start and a speed shared by every
 service) and answers late joiners' queries for it. The launcher (`smc run`) and `smc start`
-run it over Zenoh (`open_station`); on the in-process bus it runs like any service.
+run it over Zenoh (`ZenohStation`); on the in-process bus it runs like any service.
 
     subscribes  smc/<m>/coordinator/status        MissionStatus
                 liveliness smc/<m>/alive/**        who is up
@@ -34,6 +34,7 @@ class Station:
         self.wall_start: float | None = None
         self.speed = 1.0
         self._start: MissionStart | None = None
+        self.running: MissionStart | None = None  # a start another station announced
         self._lock = threading.Lock()
         bus.watch_alive(self.keys.alive_all(), self._on_alive)
         bus.subscribe(self.keys.status(), MissionStatus, self._on_status)
@@ -45,11 +46,9 @@ class Station:
         self.bus.query(self.keys.start(), MissionStart, self._on_started)
 
     def _on_started(self, _key: str, msg: MissionStart) -> None:
-        if msg.mission == self.mission and msg is not self._start:
+        if msg.mission == self.mission:
             with self._lock:
                 self.running = msg
-
-    running: MissionStart | None = None  # a start another station announced
 
     def missing(self, want: set[str]) -> set[str]:
         with self._lock:
