@@ -186,3 +186,23 @@ def test_normal_missions_reject_nothing():
     for node in sm.nodes.values():
         assert node.service.ctx.rejections.total == 0
     assert not any(isinstance(msg, Health) for _, _, msg in sm.sink.messages)
+
+
+def test_forged_states_kept_as_evidence_are_no_part_of_the_exported_track():
+    """Without a simulator's truth (a real autopilot's mission), trajectory.csv comes from
+    the state estimates in the log: the forged ones, recorded as evidence, are left out by
+    the same gate the coordinator used."""
+    from smc.app.export import collect
+    from smc.gates import Gates
+
+    def attack(bus, keys, now):
+        bus.publish(keys.state(1), VehicleState(vehicle=1, t=9.9e8, x=-7777.0, y=-7777.0,
+                                                z=75.0, heading=0.0, speed=5.0, turn_rate=0.0))
+
+    m, sm = flown(attack)
+    estimates = [r for r in sm.sink.messages if not isinstance(r[2], TruePose)]
+    assert any(isinstance(msg, VehicleState) and msg.t > 1e8 for _, _, msg in estimates)
+    tracks, _, _ = collect(estimates, Gates.of(m))
+    a = tracks.by_vehicle[1]
+    assert a[:, 0].max() <= END and a[:, 1].min() > -1000.0
+    assert len(a) >= 0.95 * END * SC.vehicle_sim.state_rate

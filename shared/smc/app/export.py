@@ -19,6 +19,7 @@ import numpy as np
 from smc.app import plots, records
 from smc.coverage import MAX_SAMPLE_GAP, CoverageState
 from smc.dynamics import wrap
+from smc.gates import Gates
 from smc.messages import (
     Health,
     MissionStatus,
@@ -76,13 +77,18 @@ def final_beliefs(messages):
     return out
 
 
-def collect(messages: Iterable[tuple[float, str, object]]):
-    """Split a message stream into actual states, commands and statuses."""
+def collect(messages: Iterable[tuple[float, str, object]], gates: Gates | None = None):
+    """Split a message stream into actual states, commands and statuses. With the mission's
+    gates, a state the services would have turned away when it was recorded (a forgery or
+    a bad clock: the log keeps it as evidence) is no sample of any vehicle's track."""
     truth: dict[int, list] = defaultdict(list)
     estimate: dict[int, list] = defaultdict(list)
     commands: dict[int, list[TrajectoryCommand]] = defaultdict(list)
     status: list[MissionStatus] = []
-    for _, _, msg in messages:
+    for t, _, msg in messages:
+        if isinstance(msg, (TruePose, VehicleState)) and gates is not None \
+                and gates.state(msg, t) is not None:
+            continue
         if isinstance(msg, TruePose):
             truth[msg.vehicle].append(_row(msg))
         elif isinstance(msg, VehicleState):
@@ -174,7 +180,7 @@ def metric(tracks: Tracks, mission: Mission) -> tuple[np.ndarray, np.ndarray]:
 def write_outputs(messages, mission: Mission, out: Path, title: str = "") -> dict:
     """Write every file of a mission into `out`; returns a small summary."""
     out.mkdir(parents=True, exist_ok=True)
-    tracks, commands, status = collect(messages)
+    tracks, commands, status = collect(messages, Gates.of(mission))
     cmd = commanded(tracks, commands, mission.scenario.vehicle_sim.latency)
     records.write_tracks(out / "trajectory.csv", tracks.by_vehicle)
     records.write_tracks(out / "commands.csv", cmd.by_vehicle)
