@@ -40,7 +40,8 @@ def flood(speed: float = 10.0, duration: float = 60.0) -> dict:
                 flooder = subprocess.Popen(
                     [sys.executable, "-m", "smc.app.flood", m.endpoint, m.keys.state(1),
                      str(duration / speed), str(out)], stdin=subprocess.DEVNULL,
-                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                    preexec_fn=lambda: os.nice(19))
             m.fly_until(duration)
             if flooder is not None:
                 flooder.wait(timeout=60)
@@ -65,7 +66,7 @@ def _flooder(endpoint: str, key: str, seconds: float, out: str) -> int:
     junk = [os.urandom(64) for _ in range(256)]
     n = 0
     with zb.open_session(zb.client_config(endpoint)) as session:
-        bus = zb.ZenohBus(session, zb.EventLoop())
+        bus = zb.ZenohBus(session, zb.EventLoop(), express=False)  # batched: the most per s
         t0 = time.perf_counter()
         end = t0 + seconds
         while time.perf_counter() < end:

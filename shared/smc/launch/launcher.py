@@ -26,7 +26,7 @@ from pathlib import Path
 from smc import scenario as scenarios
 from smc.launch.station import ZenohStation
 from smc.messages import MissionStatus
-from smc.runtime import roles
+from smc.runtime import rate_limits, roles
 from smc.runtime import zenoh_bus as zb
 from smc.runtime.bus import Keys
 from smc.runtime.roles import process_name
@@ -204,6 +204,8 @@ class ProcessMission:
             self.launch.env.update(env)
         self.keys = Keys(mission)
         self.security = None  # secure: the run's certificates and credentials (security.py)
+        # the router drops what a peer sends on a key beyond its rate (rate_limits.py)
+        limits = rate_limits.downsampling(eff, self.keys, eff.vehicles.count, speed)
         if secure:
             from smc.launch import security
 
@@ -217,7 +219,7 @@ class ProcessMission:
             self.endpoint = f"tls/127.0.0.1:{free_port()}"
             self.launch.router_config = security.write_private_config(
                 sec.dir / "zenoh-router.json5",
-                zb.router_config(self.endpoint, **sec.router_extra()))
+                zb.router_config(self.endpoint, **sec.router_extra(), downsampling=limits))
             self.launch.client_configs = {user: security.write_private_config(
                 sec.dir / f"zenoh-{user}.json5",
                 zb.client_config(self.endpoint, **sec.client_extra(user)))
@@ -225,8 +227,9 @@ class ProcessMission:
             self.launch.client_config = self.launch.client_configs["station"]
         else:
             self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-            self.launch.router_config = zb.write_config(out / "zenoh-router.json5",
-                                                        zb.router_config(self.endpoint))
+            self.launch.router_config = zb.write_config(
+                out / "zenoh-router.json5", zb.router_config(self.endpoint,
+                                                             downsampling=limits))
             self.launch.client_config = zb.write_config(out / "zenoh-client.json5",
                                                         zb.client_config(self.endpoint))
         self.station: ZenohStation | None = None

@@ -212,8 +212,9 @@ class WallClock(Clock):
 class ZenohBus(Bus):
     """Typed pub/sub and liveliness over one Zenoh session; handlers run on the loop."""
 
-    def __init__(self, session: zenoh.Session, loop: EventLoop):
+    def __init__(self, session: zenoh.Session, loop: EventLoop, *, express: bool = True):
         self.session = session
+        self.express = express  # each sample sent at once; False: batched (throughput)
         self.loop = loop
         self.codec = Codec()
         self._pubs: dict[str, zenoh.Publisher] = {}
@@ -228,7 +229,7 @@ class ZenohBus(Bus):
         if pub is None:
             pub = self._pubs[key] = self.session.declare_publisher(
                 key, encoding=zenoh.Encoding(ENCODING),
-                congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+                congestion_control=zenoh.CongestionControl.BLOCK, express=self.express)
         pub.put(data)
 
     def subscribe(self, keyexpr: str, kind: type | None, handler: Handler) -> None:
