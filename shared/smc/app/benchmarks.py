@@ -362,11 +362,12 @@ def main(argv: list[str] | None = None) -> int:
     from smc.app.flood import flood
 
     f = flood()
-    print(f"flood (random bytes on vehicle 1's state key at {f['rate'] / 1e3:.0f}k msg/s, one "
-          f"process on this machine; bimodal, 2 vehicles, x10, 60 s): replans kept "
-          f"{100 * f['replans_kept']:.0f} %, states kept {100 * f['states_kept']:.0f} % of "
-          f"the fault-free run; goal >= 95 % of both at 500k msg/s: "
-          f"{'met' if min(f['replans_kept'], f['states_kept']) >= 0.95 else 'not met'}")
+    met = min(f["replans_kept"], f["states_kept"]) >= 0.95 and f["rate"] >= 500e3
+    print(f"flood (random bytes, batched, on vehicle 1's state key at {f['rate'] / 1e3:.0f}k "
+          f"msg/s from one process at nice 19 on this machine; the router's rate limits on; "
+          f"bimodal, 2 vehicles, x10, 60 s): replans kept {100 * f['replans_kept']:.0f} %, "
+          f"states kept {100 * f['states_kept']:.0f} % of the fault-free run; goal >= 95 % "
+          f"of both at 500k msg/s: {'met' if met else 'not met'}")
     return 0
 
 
