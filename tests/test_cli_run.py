@@ -173,4 +173,7 @@ def test_a_frozen_coordinator_fails_the_run_and_says_why(tmp_path, reap):
     stdout, stderr = p.communicate(timeout=120)
     assert p.returncode == 1, (stdout, stderr)
     assert "smc: error: replans:" in stderr and "expected in 60 s of mission" in stderr
+    # said while it happened, by name, and again in the summary
+    assert "smc: warning: t=" in stderr and ": coordinator silent: no mission status" in stderr
+    assert "smc: warning: during the run: coordinator silent (1x" in stderr
     assert (out / "trajectory.csv").exists()  # what was flown is exported all the same

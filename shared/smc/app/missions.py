@@ -157,6 +157,7 @@ def run(args) -> int:
 
     from smc.app.export import export_mcap
     from smc.launch import launcher
+    from smc.launch.watch import summary_line
 
     sc = scenarios.load(args.scenario)
     out = outdir.prepare(args.out, args.force)  # never an earlier run's log exported as this
@@ -180,12 +181,15 @@ def run(args) -> int:
             phi = "-" if status.phi is None else f"{status.phi:.4f}"
             bar.set_postfix_str(f"phi={phi} live={len(status.live)}/{n}", refresh=False)
 
+    def warn(w) -> None:  # said as it begins, above the progress bar
+        bar.write(f"smc: warning: {w}", file=sys.stderr)
+
     wall = time.perf_counter()
     try:
         launch = launcher.run(sc, out, vehicles=args.vehicles, speed=args.speed,
                               duration=duration, seed=args.seed, mission=mission_name,
                               progress=progress, stop_event=stop, strategy=args.strategy,
-                              secure=args.secure)
+                              secure=args.secure, warn=warn)
     except launcher.LaunchError as e:
         bar.close()
         print(f"smc: error: {e}", file=sys.stderr)
@@ -204,6 +208,13 @@ def run(args) -> int:
           f"log {launch.mcap}; wrote {out}/")
     _say_rejections(summary)
     failed = _say_health(summary, sc, n, flown)
+    if launch.warnings:
+        print(f"smc: warning: during the run: {summary_line(launch.warnings)}",
+              file=sys.stderr)
+    refused = [w for w in launch.warnings if w.name == "start refused"]
+    if refused:
+        print(f"smc: error: the start was refused: {refused[0].detail}", file=sys.stderr)
+        failed = True
     if interrupted:
         return errors.INTERRUPTED
     return errors.MISSION_FAILED if failed else errors.OK

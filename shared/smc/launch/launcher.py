@@ -25,6 +25,7 @@ from pathlib import Path
 
 from smc import scenario as scenarios
 from smc.launch.station import ZenohStation
+from smc.launch.watch import Watch
 from smc.messages import MissionStatus
 from smc.runtime import rate_limits, roles
 from smc.runtime import zenoh_bus as zb
@@ -66,6 +67,7 @@ class Launch:
     client_configs: dict[str, Path] = field(default_factory=dict)  # secure: one per process
     procs: dict[str, Proc] = field(default_factory=dict)
     checkpoints: bool = True  # services checkpoint into state_dir (for restarts)
+    warnings: list = field(default_factory=list)  # what the watch said during the run
 
     @property
     def log_dir(self) -> Path:
@@ -233,6 +235,7 @@ class ProcessMission:
             self.launch.client_config = zb.write_config(out / "zenoh-client.json5",
                                                         zb.client_config(self.endpoint))
         self.station: ZenohStation | None = None
+        self.watch: Watch | None = None
 
     def __enter__(self) -> ProcessMission:
         return self
@@ -256,6 +259,14 @@ class ProcessMission:
     def open_session(self) -> None:
         self.station = ZenohStation(zb.load_config(self.launch.client_config),
                                    self.launch.mission)
+
+    def watch_run(self) -> Watch:
+        """Named warnings from the mission's status, health and liveliness (watch.py),
+        checked in fly_until; everything said is kept in launch.warnings."""
+        self.watch = Watch(self.station.bus, self.keys, self.launch.n_vehicles,
+                           self.scenario.mission.replan_period)
+        self.launch.warnings = self.watch.said
+        return self.watch
 
     def start_services(self) -> None:
         for role, ident in self.launch.expected():
@@ -327,15 +338,22 @@ class ProcessMission:
         return self.station.mission_time() if self.station else 0.0
 
     def fly_until(self, t: float, progress=None, stop_event: threading.Event | None = None,
-                  check: bool = True) -> bool:
-        """Wait until mission time t (False if stopped first), watching the services."""
+                  check: bool = True, warn=None) -> bool:
+        """Wait until mission time t (False if stopped first), watching the services;
+        warn(warning) for each warning the watch (if any) finds beginning."""
         stop_event = stop_event or threading.Event()
         end_wall = self.station.wall_start + t / self.launch.speed
+        want = {self.keys.alive(r, i) for r, i in self.launch.expected()}
         while not stop_event.is_set():
             if check:
                 _check(self.launch)
             if progress is not None:
                 progress(self.mission_time(), self.status[-1] if self.status else None)
+            if self.watch is not None:
+                alive = want - self.station.missing(want)
+                for w in self.watch.check(self.mission_time(), list(self.status), alive):
+                    if warn is not None:
+                        warn(w)
             if time.time() >= end_wall:
                 return True
             stop_event.wait(min(0.1, max(0.0, end_wall - time.time())))
@@ -351,12 +369,14 @@ class ProcessMission:
 def run(sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None, speed: float = 1.0,
         duration: float | None = None, seed: int | None = None, mission: str = "default",
         progress=None, stop_event: threading.Event | None = None,
-        strategy: str | None = None, secure: bool = False) -> Launch:
+        strategy: str | None = None, secure: bool = False, warn=None) -> Launch:
     """Run a whole mission over Zenoh; returns when it is over (or stop_event is set).
 
-    progress(t, status) is called as the mission goes. Raises LaunchError if a service
-    dies unexpectedly (after stopping the rest). secure: TLS links, per-service users and
-    the router's access control, with certificates made for this run (security.py).
+    progress(t, status) is called as the mission goes, warn(warning) for each named
+    warning as it begins (watch.py; all of them end up in launch.warnings). Raises
+    LaunchError if a service dies unexpectedly (after stopping the rest). secure: TLS
+    links, per-service users and the router's access control, with certificates made for
+    this run (security.py).
     No checkpoints: a dead service ends this run, so they would never be read, and each
     costs a file replace (~0.25 ms here, ten per mission second with 4 vehicles: at x50 the
     services fell behind). ProcessMission (tests) and deployments (deploy/smc.env) keep them.
@@ -365,8 +385,9 @@ def run(sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None, speed
     with ProcessMission(sc, out, vehicles=vehicles, speed=speed, duration=duration, seed=seed,
                  mission=mission, strategy=strategy, secure=secure, checkpoints=False) as m:
         if m.bring_up(stop_event=stop_event):
+            m.watch_run()
             m.start_mission()
-            m.fly_until(m.launch.duration, progress, stop_event)
+            m.fly_until(m.launch.duration, progress, stop_event, warn=warn)
     return m.launch
 
 
