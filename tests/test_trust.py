@@ -14,7 +14,7 @@ import pytest
 
 from smc import gates, scenario
 from smc.app.simulated import build
-from smc.messages import Health, TrajectoryCommand, TruePose, VehicleState
+from smc.messages import Health, MissionStatus, TrajectoryCommand, TruePose, VehicleState
 from smc.mission import Mission
 
 SC = scenario.load("bimodal")
@@ -55,6 +55,10 @@ def health(sm, role, ident=0) -> Health | None:
     return last
 
 
+def status(sm) -> list[MissionStatus]:
+    return [msg for _, _, msg in sm.sink.messages if isinstance(msg, MissionStatus)]
+
+
 def tracks_real_commands_after(sm, vehicle, t_end):
     """The vehicle's true pose stays within a few lengths of the real coordinator's latest
     command from one replan period after t_end on."""
@@ -89,6 +93,7 @@ def test_a_future_dated_state_is_turned_away_and_the_vehicle_flies_on():
     h = health(sm, "coordinator")
     assert h is not None and h.rejected[f"VehicleState: {gates.FUTURE}"] >= 190
     assert h.keys == {sm.keys.state(1): h.rejected[f"VehicleState: {gates.FUTURE}"]}
+    assert status(sm)[-1].rejected == 200  # the status says so too
     assert_inside_the_fence_all_along(m, sm)
     tracks_real_commands_after(sm, 1, T_ATTACK + DURATION)
 
@@ -186,6 +191,7 @@ def test_normal_missions_reject_nothing():
     for node in sm.nodes.values():
         assert node.service.ctx.rejections.total == 0
     assert not any(isinstance(msg, Health) for _, _, msg in sm.sink.messages)
+    assert status(sm) and not any(s.rejected for s in status(sm))
 
 
 def test_forged_states_kept_as_evidence_are_no_part_of_the_exported_track():

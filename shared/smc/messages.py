@@ -132,13 +132,15 @@ class TargetBeliefs(_Message, tag="target_beliefs/1"):
 
 
 class MissionStatus(_Message, tag="mission_status/1"):
-    """The coordinator's view: coverage metric phi (eq. 2), live vehicles and their layers."""
+    """The coordinator's view: coverage metric phi (eq. 2), live vehicles and their layers,
+    and how many messages it has turned away so far (its Health says which and why)."""
 
     t: Time
     phi: NonNeg | None
     live: list[Id]
     altitudes: list[F]
     replans: Annotated[int, Meta(ge=0)]
+    rejected: Annotated[int, Meta(ge=0)] = 0
 
 
 class MissionStart(_Message, tag="mission_start/1"):

@@ -4,7 +4,8 @@
                 smc/<m>/fusion/targets           TargetBeliefs (the adapted prior, later)
                 liveliness smc/<m>/alive/vehicle-sim/*   joins and leaves
     publishes   smc/<m>/vehicle/<id>/command     TrajectoryCommand (eq. 33), every replan
-                smc/<m>/coordinator/status       MissionStatus: phi, live vehicles, layers
+                smc/<m>/coordinator/status       MissionStatus: phi, live vehicles, layers,
+                                                 messages turned away
     parameters  [mission] replan_period, horizon, dt; [vehicles] model and limits, altitude
                 band; [coordinator] strategy (smc | lawnmower | random), stale_timeout;
                 [search] w0, adapt
@@ -188,7 +189,8 @@ class Coordinator(Service):
             self._plan_and_command(ids, now)
         self.ctx.bus.publish(self.ctx.keys.status(), MissionStatus(
             t=now, phi=_finite_or_none(self.coverage.phi), live=sorted(self.live),
-            altitudes=[self._layer(i) for i in sorted(self.live)], replans=self.replans))
+            altitudes=[self._layer(i) for i in sorted(self.live)], replans=self.replans,
+            rejected=sum(self.report_health.counts().values())))
         if self.ctx.state is not None:
             self._checkpoint()
         self.report_health()

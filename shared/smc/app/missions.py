@@ -179,7 +179,9 @@ def run(args) -> int:
         bar.update(min(round(t), round(duration)) - bar.n)
         if status is not None:
             phi = "-" if status.phi is None else f"{status.phi:.4f}"
-            bar.set_postfix_str(f"phi={phi} live={len(status.live)}/{n}", refresh=False)
+            turned = f" rejected={status.rejected}" if status.rejected else ""
+            bar.set_postfix_str(f"phi={phi} live={len(status.live)}/{n}{turned}",
+                                refresh=False)
 
     def warn(w) -> None:  # said as it begins, above the progress bar
         bar.write(f"smc: warning: {w}", file=sys.stderr)
