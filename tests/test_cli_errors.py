@@ -34,6 +34,22 @@ def test_bad_flags(tmp_path, args, words):
     assert not (tmp_path / "o").exists()
 
 
+def test_an_empty_out_is_refused_not_taken_for_the_current_folder(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "smc.app.cli", "sim", "bimodal", "--out", ""],
+                       capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                       stdin=subprocess.DEVNULL)
+    one_line_error(p, "--out", "empty path")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("command", ["run", "start"])
+def test_a_mission_name_that_is_no_plain_word_is_refused(tmp_path, command):
+    args = (["run", "bimodal", "--out", str(tmp_path / "o")] if command == "run" else
+            ["start", "--scenario", "bimodal", "--zenoh", str(tmp_path / "z.json5")])
+    one_line_error(smc(*args, "--mission", "a/b"), "--mission", "'a/b'", "plain word")
+    assert not (tmp_path / "o").exists()
+
+
 def test_a_speed_no_service_can_keep_is_refused(tmp_path):
     one_line_error(smc("run", "bimodal", "--speed", "1e7", "--out", str(tmp_path)),
                    "--speed", "at most")

@@ -60,7 +60,8 @@ def _parser() -> argparse.ArgumentParser:
     _mission_args(r)
     r.add_argument("--speed", type=_speed, default=1.0,
                    help="mission seconds per wall second (default 1)")
-    r.add_argument("--mission", default=None, help="mission name (key namespace)")
+    r.add_argument("--mission", default=None, type=_mission,
+                   help="mission name (key namespace)")
     r.add_argument("--secure", action="store_true",
                    help="TLS links, a user per service and access control on the router, "
                    "with certificates made for this run (in OUT/secure)")
@@ -69,13 +70,14 @@ def _parser() -> argparse.ArgumentParser:
     e = sub.add_parser("export", help="the CSV files and figures of an MCAP mission log")
     e.add_argument("log", type=Path, help="the log (LOG.mcap: with its segments LOG.1.mcap, "
                    "... if the recorder was restarted), or a folder holding mission.mcap")
-    e.add_argument("--out", required=True, type=Path)
+    e.add_argument("--out", required=True, type=_folder)
     e.set_defaults(func=_cmd_export)
 
     st = sub.add_parser("start", help="deployed: wait for the services, announce the start")
     st.add_argument("--scenario", required=True, help="scenario file or shipped name")
     st.add_argument("--zenoh", required=True, help="Zenoh client config (JSON5)")
-    st.add_argument("--mission", required=True, help="mission name (key namespace)")
+    st.add_argument("--mission", required=True, type=_mission,
+                    help="mission name (key namespace)")
     st.add_argument("--speed", type=_speed, default=1.0)
     st.add_argument("--duration", type=_positive_float, help="mission time [s] (default T_f)")
     st.add_argument("--timeout", type=_positive_float, default=300.0,
@@ -90,7 +92,7 @@ def _parser() -> argparse.ArgumentParser:
     bs.add_argument("--settings", default="perfect,nominal,radius,foliage")
     bs.add_argument("--vehicles", type=_positive_int, default=1)
     bs.add_argument("--workers", type=_positive_int, help="processes (default: all cores)")
-    bs.add_argument("--out", required=True, type=Path)
+    bs.add_argument("--out", required=True, type=_folder)
     bs.add_argument("--quiet", action="store_true")
     bs.set_defaults(func=_cmd_evaluate_search)
     bc = bsub.add_parser("coverage", help="phi(t) and its decay for each strategy")
@@ -98,7 +100,7 @@ def _parser() -> argparse.ArgumentParser:
     bc.add_argument("--strategies", default="smc,lawnmower,random")
     bc.add_argument("--duration", type=_positive_float, default=600.0)
     bc.add_argument("--workers", type=_positive_int)
-    bc.add_argument("--out", required=True, type=Path)
+    bc.add_argument("--out", required=True, type=_folder)
     bc.add_argument("--quiet", action="store_true")
     bc.set_defaults(func=_cmd_evaluate_coverage)
 
@@ -119,12 +121,29 @@ def _mission_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicles", type=_positive_int, help="number of vehicles")
     p.add_argument("--duration", type=_positive_float, help="mission time [s] (default T_f)")
     p.add_argument("--seed", type=_seed, help="seed (default: the scenario's)")
-    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--out", required=True, type=_folder, help="output folder")
     p.add_argument("--force", action="store_true",
                    help="replace an earlier run in the output folder")
     p.add_argument("--strategy", choices=scenarios.STRATEGIES,
                    help="how the coordinator steers (default: the scenario's)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _folder(text: str) -> Path:
+    """A folder's path; an empty one is refused (Path("") is the current folder)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected a folder, got an empty path")
+    return Path(text)
+
+
+def _mission(text: str) -> str:
+    """A mission name: one plain word of a key (smc.runtime.bus.Keys)."""
+    from smc.runtime.bus import Keys
+
+    try:
+        return Keys(text).mission
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def _positive_int(text: str) -> int:
