@@ -12,6 +12,7 @@ from pathlib import Path
 
 import msgspec
 
+from smc.frames import METRES_PER, metres_per
 from smc.scenario.search import (  # noqa: F401
     DetectZoneSpec,
     FusionSpec,
@@ -115,14 +116,41 @@ def loads(data: bytes | str, source: str = "<string>") -> Scenario:
     if isinstance(data, str):
         data = data.encode()
     try:
-        sc = msgspec.toml.decode(data, type=Scenario)
-    except msgspec.ValidationError as e:
-        raise ScenarioError(f"{source}: {_readable(str(e))}") from None
+        raw = msgspec.toml.decode(data)
     except (msgspec.DecodeError, UnicodeDecodeError) as e:
         raise ScenarioError(f"{source}: not valid TOML: {e}") from None
+    try:
+        sc = msgspec.convert(_length_defaults(raw), type=Scenario)
+    except msgspec.ValidationError as e:
+        raise ScenarioError(f"{source}: {_readable(str(e))}") from None
     if sc.source:
         raise ScenarioError(f"{source}: at `source`: a field set by the loader, not the file")
     return msgspec.structs.replace(sc, source=source)
+
+
+def _length_defaults(raw):
+    """The file's tables with every length it leaves to its default given in its own
+    units (the defaults are the paper's feet): a metres scenario gets 0.61 m/s of wind,
+    not 2."""
+    region = raw.get("region", {}) if isinstance(raw, dict) else None
+    units = region.get("units", "ft") if isinstance(region, dict) else "ft"
+    if units == "ft" or units not in METRES_PER:
+        return raw  # feet, or a schema error for the loader to name
+    k = metres_per("ft") / metres_per(units)
+    out = dict(raw)
+    for f in msgspec.structs.fields(Scenario):
+        lengths = getattr(f.type, "lengths", None)
+        table = out.get(f.name, {})
+        if not lengths or not isinstance(table, dict):
+            continue
+        defaults, table = f.type(), dict(table)
+        for name, power in lengths.items():
+            value = getattr(defaults, name)
+            if name not in table and value is not None:
+                table[name] = ([v * k**power for v in value] if isinstance(value, tuple)
+                               else value * k**power)
+        out[f.name] = table
+    return out
 
 
 def dumps(sc: Scenario) -> bytes:

@@ -4,6 +4,7 @@ targets, fusion and the adapted prior."""
 from __future__ import annotations
 
 import math
+from typing import ClassVar
 
 from smc.scenario.sections import Pair, _finite, _polygon, _Spec
 
@@ -37,6 +38,7 @@ class SensorSpec(_Spec):
     # Each look goes out again with the next `repeats` looks (fusion keeps one copy): a
     # lost message loses a look only if every copy is lost (0.3^3 = 2.7 % at 30 % loss).
     repeats: int = 2
+    lengths: ClassVar[dict[str, int]] = {"radius": 1, "position_noise": 1}
 
     def __post_init__(self) -> None:
         if not 0 <= self.repeats <= 10:
@@ -91,6 +93,7 @@ class FusionSpec(_Spec):
     gate: float = 9.21  # Mahalanobis^2 gate (chi-square, 2 dof, 99%)
     trace_threshold: float = 128.0  # tr(P) [length^2] below which the location is resolved
     class_entropy_threshold: float = 0.2  # nats: p_adversarial beyond 0.95 or below 0.05
+    lengths: ClassVar[dict[str, int]] = {"trace_threshold": 2}
 
     def __post_init__(self) -> None:
         if not 0 < self.p_missed_detection < 0.5 or not 0 < self.p_false_alarm < 0.5:

@@ -4,7 +4,7 @@ as defaults (sec. IV, TEST INPUT DATA) and the checks that need only the section
 from __future__ import annotations
 
 import math
-from typing import Literal, get_args
+from typing import ClassVar, Literal, get_args
 
 import msgspec
 
@@ -22,7 +22,9 @@ def _range(name: str, pair: Pair, *, allow_equal: bool = False) -> None:
 
 
 class _Spec(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
-    pass
+    # fields that are lengths (power 1) or areas (2): their defaults are in feet, and a
+    # scenario in other units gets them converted (smc.scenario.loads)
+    lengths: ClassVar[dict[str, int]] = {}
 
 
 def _polygon(name: str, poly: list[Pair]) -> None:
@@ -41,17 +43,38 @@ def _finite(spec, *names: str) -> None:
             raise ValueError(f"{name}: expected a finite number, got {v}")
 
 
+class OriginSpec(_Spec):
+    """Where the mission frame's (0, 0, 0) is on the earth: WGS-84 degrees, metres."""
+
+    lat: float
+    lon: float
+    alt: float = 0.0
+
+    def __post_init__(self) -> None:
+        _finite(self, "lat", "lon", "alt")
+        if not (-90 <= self.lat <= 90 and -180 <= self.lon <= 180):
+            raise ValueError(f"lat, lon: expected [-90, 90] and [-180, 180] degrees, got "
+                             f"{self.lat}, {self.lon}")
+
+
 class RegionSpec(_Spec):
-    """The rectangular search region and its grid (eq. 34). Need not be square or at 0."""
+    """The rectangular search region and its grid (eq. 34). Need not be square or at 0.
+    On the earth (smc.frames): the mission frame's origin, and its +x axis `rotation`
+    degrees counter-clockwise from east; needed only to fly a real autopilot."""
 
     x: Pair = (0.0, 200.0)
     y: Pair = (0.0, 200.0)
     grid: tuple[int, int] = (50, 50)
-    units: str = "ft"
+    units: Literal["ft", "m"] = "ft"
+    origin: OriginSpec | None = None
+    rotation: float = 0.0
+    lengths: ClassVar[dict[str, int]] = {"x": 1, "y": 1}
 
     def __post_init__(self) -> None:
         _range("x", self.x)
         _range("y", self.y)
+        if not (math.isfinite(self.rotation) and -360 <= self.rotation <= 360):
+            raise ValueError(f"rotation: expected degrees in [-360, 360], got {self.rotation}")
         if min(self.grid) < 2 or max(self.grid) > 4096:
             raise ValueError(f"grid: expected [nx, ny] between 2 and 4096, got {list(self.grid)}")
 
@@ -139,6 +162,8 @@ class VehiclesSpec(_Spec):
     altitude: Pair = (50.0, 100.0)  # band for the layers Z_d [length]
     min_vertical_separation: float = 10.0
     start: list[StartSpec] = []
+    lengths: ClassVar[dict[str, int]] = {"speed": 1, "accel": 1, "altitude": 1,
+                                         "min_vertical_separation": 1}
 
     def __post_init__(self) -> None:
         if not 1 <= self.count <= 256:
@@ -193,7 +218,7 @@ class MissionSpec(_Spec):
 
 class VehicleSimSpec(_Spec):
     """The vehicle simulator's autopilot and disturbances (of higher fidelity than the
-    planner's model). Lengths in the scenario's units; defaults are in feet."""
+    planner's model). Lengths in the scenario's units (defaults given in feet, converted)."""
 
     state_rate: float = 10.0  # Hz of published state estimates
     physics_dt: float = 0.02  # integration step [s]
@@ -213,6 +238,9 @@ class VehicleSimSpec(_Spec):
     noise_heading: float = 0.01
     latency: float = 0.1  # command latency [s]
     command_timeout: float = 2.0  # loiter when no fresh command for this long [s]
+    lengths: ClassVar[dict[str, int]] = {
+        "accel_max": 1, "speed_max": 1, "climb_rate_max": 1, "wind_speed": 1,
+        "gust_sigma": 1, "noise_position": 1, "noise_velocity": 1}
 
     def __post_init__(self) -> None:
         for name in self.__struct_fields__:
@@ -250,6 +278,8 @@ class SafetySpec(_Spec):
     margin: float = 6.0  # added to every distance for tracking error [length]
     gamma: float = 0.3  # barrier decay rate [1/s]: smaller reacts earlier and more gently
     period: float = 0.25  # a QP's input is kept this long while it stays safe [s]
+    lengths: ClassVar[dict[str, int]] = {"min_separation": 1, "geofence_margin": 1,
+                                         "margin": 1}
 
     def __post_init__(self) -> None:
         for name in ("min_separation", "margin"):
@@ -309,6 +339,7 @@ class TrustSpec(_Spec):
     # and one more radius)
     fence_margin: float | None = None
     plausible_margin: float | None = None  # a state may lie this far beyond the fence
+    lengths: ClassVar[dict[str, int]] = {"fence_margin": 1, "plausible_margin": 1}
     # (default: one turning radius: tracking error, a vehicle flying in from its launch point)
     future_tolerance: float = 0.5  # a message stamped later than now + this is not believed
     speed_factor: float = 2.0  # a speed above this x (airspeed limit + wind) is not believed
