@@ -23,6 +23,7 @@ from smc.scenario.search import (  # noqa: F401
 )
 from smc.scenario.sections import (  # noqa: F401 (the sections are part of this API)
     STRATEGIES,
+    AutopilotSpec,
     CoordinatorSpec,
     CoverageSpec,
     GaussianSpec,
@@ -57,6 +58,7 @@ class Scenario(_Spec):
     vehicles: VehiclesSpec = msgspec.field(default_factory=VehiclesSpec)
     mission: MissionSpec = msgspec.field(default_factory=MissionSpec)
     vehicle_sim: VehicleSimSpec = msgspec.field(default_factory=VehicleSimSpec)
+    autopilot: AutopilotSpec = msgspec.field(default_factory=AutopilotSpec)
     sensor: SensorSpec = msgspec.field(default_factory=SensorSpec)
     coordinator: CoordinatorSpec = msgspec.field(default_factory=CoordinatorSpec)
     network: NetworkSpec = msgspec.field(default_factory=NetworkSpec)
