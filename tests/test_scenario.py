@@ -77,7 +77,7 @@ def test_vehicle_override_and_seeded_default_starts(tmp_path):
     (GOOD + "[mission]\nduration = -5\n", "mission.duration", "positive"),
     (GOOD.replace("count = 2", "count = 2\nspeed = [10.0, 5.0]"), "vehicles.speed", "min < max"),
     (GOOD.replace("count = 2", "count = 2\nmodel = 'jet'"), "vehicles.model", "invalid enum"),
-    (GOOD.replace("x = 20.0", "x = 500.0"), "vehicles.start[0]", "outside the region"),
+    (GOOD.replace("x = 20.0", "x = 500.0"), "vehicles.start[0]", "outside the vehicle fence"),
     (GOOD + "[prior]\nkind = 'uniform'\n[[prior.zero_zones]]\n"
             "polygon = [[0, -60], [200, -60], [200, 200], [0, 200]]\n", "prior",
      "zero everywhere"),

@@ -1,6 +1,6 @@
 """A mission built from a validated scenario: region, grid, prior coefficients, team.
 
-This is where a scenario's fields meet each other (a start pose inside the region, a prior
+This is where a scenario's fields meet each other (a start pose inside the vehicle fence, a prior
 not zero everywhere), so those checks live here and raise ScenarioError as the loader does.
 """
 
@@ -108,18 +108,13 @@ class Mission:
         limits = Limits(vs.speed[0], vs.speed[1], vs.turn_rate[0], vs.turn_rate[1],
                         vs.accel[0], vs.accel[1], vs.angular_accel[0], vs.angular_accel[1],
                         vs.c_v, vs.c_omega)
-        for i, s in enumerate(vs.start[:n]):
-            if not region.contains(s.x, s.y):
-                raise fail(f"vehicles.start[{i}]",
-                           f"start pose ({s.x}, {s.y}) is outside the region "
-                           f"x {list(rs.x)}, y {list(rs.y)}")
         start = _start_state(vs.start[:n], n, region, limits, seed)
         altitudes = assign_layers(n, vs.altitude, vs.min_vertical_separation)
         start_z = altitudes.copy()
         for i, s in enumerate(vs.start[:n]):
             if s.z is not None:
                 start_z[i] = s.z
-        return cls(
+        m = cls(
             scenario=sc, region=region, grid=grid, basis=basis, density=density, mu=mu,
             zones=zones, model=Model.parse(model or vs.model), limits=limits, start=start,
             altitudes=altitudes, start_z=start_z,
@@ -127,6 +122,17 @@ class Mission:
             replan_period=ms.replan_period, horizon=ms.horizon, record_rate=ms.record_rate,
             seed=seed,
         )
+        # a launch point may lie outside the region (the vehicle transits in, the boundary
+        # control of eq. 31-32 brings it), but never outside the fence it must keep
+        fence = m.vehicle_fence
+        for i, s in enumerate(vs.start[:n]):
+            if not fence.contains_point(s.x, s.y):
+                lo, hi = fence.vertices.min(axis=0), fence.vertices.max(axis=0)
+                raise fail(f"vehicles.start[{i}]",
+                           f"start pose ({s.x}, {s.y}) is outside the vehicle fence "
+                           f"(x {lo[0]:.6g}..{hi[0]:.6g}, y {lo[1]:.6g}..{hi[1]:.6g}: "
+                           "[safety] geofence, or the region grown by [trust] fence_margin)")
+        return m
 
 
 def make_planner(m: Mission):
