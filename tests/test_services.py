@@ -215,3 +215,31 @@ def test_a_command_already_over_never_replaces_the_active_one():
     # turned away at the vehicle's gate (smc.gates), counted there
     assert vs.ctx.rejections.by_reason() == {"TrajectoryCommand: too old": 1}
     assert states[-1].mode == "tracking"
+
+
+def test_the_sensor_looks_where_the_vehicle_is_believed_to_be_without_a_simulator():
+    """A real autopilot's vehicle has no TruePose: the camera looks at the estimate."""
+    from smc.messages import Look
+    from smc_services.atr_sensor import AtrSensor
+
+    mission = Mission.from_scenario(scenario.load("search"), vehicles=1)
+    sim = Simulation()
+    keys = Keys("t")
+    bus, clock = sim.node()
+    sensor = AtrSensor(Context(bus, clock, keys, mission, ident=0))
+    ground, _ = sim.node()
+    looks = []
+    ground.subscribe(keys.look(0), Look, lambda k, m: looks.append(m))
+    sim.schedule(0.0, sensor.start)
+    for k in range(50):  # 5 s of states at 10 Hz flying east at 8 ft/s, no truth
+        t = 0.1 * k
+        sim.schedule(t, ground.publish, keys.state(0), VehicleState(
+            vehicle=0, t=t, x=40.0 + 8.0 * t, y=60.0, z=75.0, heading=0.0, speed=8.0,
+            turn_rate=0.0))
+    sim.run_until(4.95)
+    new = {m.seq: m for m in looks}
+    assert sorted(new) == [0, 1, 2, 3]
+    for m in new.values():  # at the newest state before the look
+        assert m.y == 60.0 and abs(m.x - (40.0 + 8.0 * m.t)) <= 8.0 * 0.1 + 1e-9
+    sim.run_until(8.0)  # the states stopped at 4.9 s: no looks once they are stale
+    assert max(m.seq for m in looks) <= 4

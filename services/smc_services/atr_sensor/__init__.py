@@ -1,6 +1,9 @@
 """atr-sensor: the downward camera of one vehicle, looking at a fixed rate.
 
     subscribes  smc/<m>/sim/vehicle/<id>/truth   TruePose (where the camera really is)
+                smc/<m>/vehicle/<id>/state       VehicleState: where it is believed to be,
+                                                 when there is no simulator's truth (a
+                                                 real autopilot flies the vehicle)
     publishes   smc/<m>/sensor/<id>/look         Look: footprint (circle of radius R) and its
                                                  detections, also when there are none;
                                                  each again with the next `repeats` looks
@@ -20,7 +23,7 @@ from __future__ import annotations
 
 from collections import deque
 
-from smc.messages import Detection, Look, TruePose
+from smc.messages import Detection, Look, TruePose, VehicleState
 from smc.runtime.service import Context, Service
 from smc.targets import detection_probability, ground_truth, look_detections
 
@@ -37,11 +40,14 @@ class AtrSensor(Service):
         self.p_d = detection_probability(self.spec)
         self.rng = ctx.rng(self.role)
         self.pose: TruePose | None = None
+        self.estimate: VehicleState | None = None
         self.stale = max(0.5, 3.0 / m.scenario.vehicle_sim.state_rate)  # s without a pose
         self.seq = 0
         self.recent: deque[Look] = deque(maxlen=self.spec.repeats)  # sent again next look
         ctx.bus.subscribe(ctx.keys.truth(ctx.ident), TruePose,
                           self.gated(ctx.gates.state, self.on_pose))
+        ctx.bus.subscribe(ctx.keys.state(ctx.ident), VehicleState,
+                          self.gated(ctx.gates.state, self.on_estimate))
 
     def start(self) -> None:
         r = self.ctx.restore()
@@ -56,12 +62,19 @@ class AtrSensor(Service):
         if pose.vehicle == self.ctx.ident and (self.pose is None or pose.t >= self.pose.t):
             self.pose = pose
 
+    def on_estimate(self, key: str, s: VehicleState) -> None:
+        if s.vehicle == self.ctx.ident and (self.estimate is None or s.t >= self.estimate.t):
+            self.estimate = s
+
     def look(self) -> None:
         self.report_health()
-        p = self.pose
-        if p is None or p.z <= 0.0:  # no pose yet, or on the ground
+        now = self.ctx.clock.now()
+        fresh = [p for p in (self.pose, self.estimate)  # the truth first, if there is one
+                 if p is not None and now - p.t <= self.stale]
+        if not fresh:  # no pose yet, or the vehicle is gone: nothing to see
             return
-        if self.ctx.clock.now() - p.t > self.stale:  # the vehicle is gone: nothing to see
+        p = fresh[0]
+        if p.z <= 0.0:  # on the ground
             return
         found = look_detections(self.rng, p.x, p.y, self.radius * self.spec.actual_radius_fraction,
                                 self.targets, self.p_d, self.spec)
