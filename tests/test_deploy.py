@@ -45,7 +45,8 @@ def test_a_unit_for_every_service_and_entry_points_exist():
     units = sorted(p.name for p in (DEPLOY / "systemd").glob("*.service"))
     assert units == sorted(["smc-router.service", "smc-coordinator.service",
                             "smc-fusion.service", "smc-recorder.service",
-                            "smc-vehicle-sim@.service", "smc-atr-sensor@.service"])
+                            "smc-vehicle-sim@.service", "smc-atr-sensor@.service",
+                            "smc-autopilot-bridge@.service"])
     for u in units:
         cp = configparser.ConfigParser(interpolation=None)
         cp.read(DEPLOY / "systemd" / u)
