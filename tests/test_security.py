@@ -10,7 +10,7 @@ import signal
 import subprocess
 import sys
 import time
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 import pytest
@@ -26,6 +26,7 @@ from smc_services.recorder.mcap_log import read_mcap
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = "sec"
 WINDOW = 2.0  # s during which nothing of the non-owner's may arrive
+OWN = "own"  # client(cert=OWN): the user's own certificate
 
 
 @pytest.fixture(scope="module")
@@ -33,17 +34,24 @@ def router(tmp_path_factory):
     """A secure router (its own process) for a 2-vehicle mission; (profile, endpoint)."""
     d = tmp_path_factory.mktemp("secure")
     profile = security.make_profile(d / "secure", MISSION, 2)
+    with secure_router(profile, d / "router.log") as endpoint:
+        yield profile, endpoint
+
+
+@contextmanager
+def secure_router(profile, log: Path):
+    """The profile's router as its own process (smc.launch.router), its output into `log`;
+    yields its endpoint, stops it (complete log) on leaving."""
     endpoint = f"tls/127.0.0.1:{free_port()}"
     cfg = security.write_private_config(profile.dir / "router.json5", zb.router_config(
         endpoint, **profile.router_extra()))
-    log = d / "router.log"
     with open(log, "wb") as f:
         popen = subprocess.Popen([sys.executable, "-m", "smc.launch.router", "--config",
                                   str(cfg)], stdout=f, stderr=subprocess.STDOUT,
                                  stdin=subprocess.DEVNULL)
     try:
         wait_port(int(endpoint.rsplit(":", 1)[1]), Proc("router", "router", 0, popen, log))
-        yield profile, endpoint
+        yield endpoint
     finally:
         popen.terminate()
         try:
@@ -53,9 +61,17 @@ def router(tmp_path_factory):
             popen.wait()
 
 
-def client(profile, endpoint, user, usrpwd: dict | None = None):
-    """A session with TLS and `user`'s credentials (None: none, or `usrpwd` as given)."""
+def client(profile, endpoint, user, usrpwd: dict | None = None, cert: str | None = OWN):
+    """A session with TLS, `user`'s certificate and password (user None: neither);
+    `usrpwd` replaces the password part, `cert` names the user whose certificate it shows
+    (None: no certificate)."""
     extra = profile.client_extra(user)
+    if cert != OWN:
+        tls = extra["transport"]["link"]["tls"]
+        for k in ("enable_mtls", "connect_certificate", "connect_private_key"):
+            tls.pop(k, None)
+        if cert is not None:
+            tls.update(profile.client_extra(cert)["transport"]["link"]["tls"])
     if usrpwd is not None:
         extra["transport"]["auth"] = {"usrpwd": usrpwd}
     return zb.open_session(zb.client_config(endpoint, **extra))
@@ -64,14 +80,41 @@ def client(profile, endpoint, user, usrpwd: dict | None = None):
 @pytest.mark.zenoh
 def test_a_client_without_valid_credentials_cannot_connect(router):
     profile, endpoint = router
-    with pytest.raises(zenoh.ZError):
-        client(profile, endpoint, None).close()  # TLS, but no user
-    with pytest.raises(zenoh.ZError):  # a service's user, a wrong password
-        client(profile, endpoint, None, {"user": "coordinator", "password": "guess"}).close()
-    with pytest.raises(zenoh.ZError):  # a user the router does not know
-        client(profile, endpoint, None, {"user": "intruder", "password": "guess"}).close()
+    refused = [
+        dict(user=None),  # TLS, but no certificate and no user
+        dict(user="coordinator", cert=None),  # the right password, no certificate
+        dict(user=None, cert="coordinator",  # a service's certificate, a wrong password
+             usrpwd={"user": "coordinator", "password": "guess"}),
+        dict(user=None, cert="station",  # a certificate, a user the router does not know
+             usrpwd={"user": "intruder", "password": "guess"}),
+    ]
+    for how in refused:
+        with pytest.raises(zenoh.ZError):
+            client(profile, endpoint, **how).close()
     with client(profile, endpoint, "recorder"):  # the control: valid credentials open
         pass
+
+
+@pytest.mark.zenoh
+def test_a_password_with_another_services_certificate_reaches_no_one(router):
+    """A stolen password without its key (or a key without its password), shown with
+    another service's valid pair half: the session opens (TLS and password each check
+    out) but it is no service of the access control's, so its puts go nowhere."""
+    keys = Keys(MISSION)
+    s1 = VehicleState(vehicle=1, t=1.0, x=9.0, y=9.0, z=60.0, heading=0.0, speed=1.0,
+                      turn_rate=0.0)
+    got = deliveries(router, listeners={"coordinator": keys.state(), "recorder": "**"},
+                     sends=[("vehicle-sim-1", keys.state(1), s1),  # the owner
+                            ("password of vehicle-sim-1", keys.state(1), s1),
+                            ("certificate of vehicle-sim-1", keys.state(1), s1),
+                            ("password of vehicle-sim-1", keys.alive("vehicle-sim", 1), s1)],
+                     kind=None,
+                     impostors={"password of vehicle-sim-1": ("vehicle-sim-1", "atr-sensor-0"),
+                                "certificate of vehicle-sim-1": ("atr-sensor-0",
+                                                                 "vehicle-sim-1")})
+    owner = {keys.state(1): {"vehicle-sim-1"}}
+    assert got["coordinator/by-key"] == owner, got["coordinator/by-key"]
+    assert got["recorder/by-key"] == owner, got["recorder/by-key"]
 
 
 @pytest.mark.zenoh
@@ -150,6 +193,23 @@ def test_only_the_station_answers_for_the_start_and_no_one_fakes_a_token(router)
         assert alive == {keys.alive("vehicle-sim", 1)}
 
 
+def test_a_profile_that_cannot_be_made_leaves_nothing_behind(tmp_path):
+    """openssl cannot write the router's key (a folder in its place), after the CA was
+    made: nothing of this profile is left (no CA key), and the command says so in one
+    line naming the file, exit 2."""
+    out = tmp_path / "etc"
+    (out / "tls" / "router-key.pem").mkdir(parents=True)  # the CA is made, then this fails
+    with pytest.raises(RuntimeError, match="router-key.pem"):
+        security.make_profile(out, MISSION, 2)
+    assert sorted(p.name for p in out.rglob("*")) == ["router-key.pem", "tls"]
+    done = subprocess.run([sys.executable, "-m", "smc.launch.security", str(out), "--mission",
+                           MISSION, "--vehicles", "2"], capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1 and "router-key.pem" in done.stderr, done.stderr
+    assert sorted(p.name for p in out.rglob("*")) == ["router-key.pem", "tls"]
+
+
 def test_the_shipped_profile_is_the_generated_one():
     shipped = zenoh.Config.from_file(str(ROOT / "deploy" / "zenoh" / "router-secure.json5"))
     acl = _without_nulls(json.loads(shipped.get_json("access_control")))
@@ -169,6 +229,12 @@ def test_the_deployment_files_load_and_name_their_secrets(tmp_path):
     vehicle = zenoh.Config.from_file(str(zdir / "vehicle-sim-1.json5"))
     assert json.loads(vehicle.get_json("connect/endpoints")) == ["tls/10.0.0.5:7447"]
     assert json.loads(vehicle.get_json("transport/auth/usrpwd/user")) == "vehicle-sim-1"
+    assert json.loads(vehicle.get_json("transport/link/tls/enable_mtls")) is True
+    mine = json.loads(vehicle.get_json("transport/link/tls/connect_certificate"))
+    assert Path(json.loads(vehicle.get_json("transport/link/tls/connect_private_key"))).is_file()
+    text = subprocess.run(["openssl", "x509", "-noout", "-subject", "-ext", "extendedKeyUsage",
+                           "-in", mine], capture_output=True, text=True).stdout
+    assert "CN=vehicle-sim-1" in text.replace(" ", "") and "TLS Web Client Authentication" in text
     san = subprocess.run(["openssl", "x509", "-noout", "-ext", "subjectAltName", "-in",
                           str(tmp_path / "etc" / "tls" / "router-cert.pem")],
                          capture_output=True, text=True).stdout
@@ -220,20 +286,26 @@ def test_smc_run_secure_flies_and_keeps_its_secrets(tmp_path):
 
 
 # -- helpers --------------------------------------------------------------------------------
-def deliveries(router, listeners: dict[str, str], sends, kind) -> dict:
+def deliveries(router, listeners: dict[str, str], sends, kind,
+               impostors: dict[str, tuple[str, str]] | None = None) -> dict:
     """Each listener (user -> key expression) subscribes; every sender (user, key, message)
     puts its message, tagged, every 0.1 s for WINDOW seconds (repeats: a put made before
-    the routes exist is lost). Returns listener -> the set of users heard, and
-    'L/by-key' -> {key: users}."""
+    the routes exist is lost); a sender named in `impostors` is a session with one user's
+    password and another's certificate (label -> (user, cert)). Returns listener -> the
+    set of senders heard, and 'L/by-key' -> {key: senders}."""
     profile, endpoint = router
     codec = Codec()
     got: dict = {u: set() for u in listeners} | {f"{u}/by-key": {} for u in listeners}
+    impostors = impostors or {}
     senders = {user for user, _, _ in sends}
     with ExitStack() as stack:
         # separate sessions to listen and to send: a session's own subscribers get its puts
         # without the router (and its access control) in between
         ears = {u: stack.enter_context(client(profile, endpoint, u)) for u in listeners}
-        mouths = {u: stack.enter_context(client(profile, endpoint, u)) for u in senders}
+        mouths = {}
+        for label in senders:
+            user, cert = impostors.get(label, (label, OWN))
+            mouths[label] = stack.enter_context(client(profile, endpoint, user, cert=cert))
         for user, keyexpr in listeners.items():
             def on_sample(sample, user=user):
                 msg = codec.decode(sample.payload.to_bytes(), kind)

@@ -211,12 +211,16 @@ class ProcessMission:
         if secure:
             from smc.launch import security
 
-            # TLS, a user and password per process, access control on the router; all
-            # secrets under out/secure (mode 0600), none in a log or on a command line.
-            sec = self.security = security.make_profile(out / "secure", mission,
-                                                        eff.vehicles.count)
-            # the CA signed the router's certificate; nothing else will be signed for this
-            # run, so its private key goes now rather than stay on disk
+            # mutual TLS, a user and password per process, access control on the router;
+            # all secrets under out/secure (mode 0600), none in a log or on a command line.
+            try:
+                sec = self.security = security.make_profile(out / "secure", mission,
+                                                            eff.vehicles.count)
+            except (OSError, RuntimeError) as e:  # make_profile left nothing behind
+                raise LaunchError(f"cannot make the secure profile in {out / 'secure'}: "
+                                  f"{e}") from None
+            # the CA signed the router's certificate and every process's; nothing else
+            # will be signed for this run, so its private key goes now rather than stay
             sec.certs.ca_key.unlink(missing_ok=True)
             self.endpoint = f"tls/127.0.0.1:{free_port()}"
             self.launch.router_config = security.write_private_config(

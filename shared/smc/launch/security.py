@@ -1,15 +1,22 @@
-"""The secure profile of a mission over Zenoh: TLS links, a user and password per service,
-and access control on the router so that every key the services publish has one writer
-(only the coordinator commands vehicles, only vehicle-sim i states vehicle i).
+"""The secure profile of a mission over Zenoh: mutual TLS links, a certificate, user and
+password per service, and access control on the router so that every key the services
+publish has one writer (only the coordinator commands vehicles, only vehicle-sim i states
+vehicle i).
 
 Configuration only: it writes certificates (with the `openssl` command line; the
 `cryptography` package is not a dependency), the router's password dictionary, and
 returns the dicts that `zenoh_bus.router_config` / `client_config` merge (`**extra`).
 Every file it writes is mode 0600, every folder it makes 0700; no password is logged.
 
+Identity: a CA signs the router's certificate and one client certificate per service
+(CN = its user, extendedKeyUsage clientAuth); the router requires one (`enable_mtls`).
+Each service is one access-control subject: its user name AND its certificate's CN (Zenoh
+ANDs the properties of a subject), so a stolen password shown with another service's key,
+or the reverse, matches no subject and everything that session sends is denied.
+
 Access control (router side, on what it receives from each client):
-  default_permission "deny"; everyone may declare subscribers, queryables and liveliness
-  subscribers, query, and receive everything (egress); each service may put/delete only
+  default_permission "deny"; every service may declare subscribers, queryables and
+  liveliness subscribers, query, and receive everything (egress); each may put/delete only
   on its own keys (`writes`), reply only where it answers (the station: mission/start),
   and declare only its own liveliness token. A key missing from `writes` has no writer at
   all: a service that publishes a new key must be given it there.
@@ -41,8 +48,9 @@ from smc.runtime import roles
 from smc.runtime.bus import Keys
 
 MEET = ["declare_subscriber", "declare_queryable", "query", "declare_liveliness_subscriber",
-        "liveliness_query"]  # anyone may listen and ask, in both directions
-DELIVER = ["put", "delete", "reply", "liveliness_token"]  # anyone may receive (egress)
+        "liveliness_query"]  # every service may listen and ask, in both directions
+DELIVER = ["put", "delete", "reply", "liveliness_token"]  # every service may receive
+EC_KEY = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]  # P-256
 
 
 def service_users(n_vehicles: int) -> list[str]:
@@ -66,18 +74,28 @@ def access_control(mission: str, n_vehicles: int) -> dict:
         _rule("meet", MEET, ["**"], ["ingress", "egress"]),
         _rule("deliver", DELIVER, ["**"], ["egress"]),
     ]
-    subjects = [{"id": "everyone"}]
-    policies = [{"id": "everyone", "rules": ["meet", "deliver"], "subjects": ["everyone"]}]
+    users = service_users(n_vehicles)
+    # a subject per service: its user name AND its certificate's CN (Zenoh ANDs the
+    # properties of a subject), so a password without the key, or the reverse, is no one
+    subjects = [{"id": u, "usernames": [u], "cert_common_names": [u]} for u in users]
+    policies = [{"id": "services", "rules": ["meet", "deliver"], "subjects": users}]
     for role, ident in roles.processes(n_vehicles):
         user, ids = roles.process_name(role, ident), []
         for kind, key_exprs in writes(keys, role, ident).items():
             messages = ["put", "delete"] if kind == "put" else [kind]
             ids.append(f"{user}/{kind}")
             rules.append(_rule(ids[-1], messages, key_exprs, ["ingress"]))
-        subjects.append({"id": user, "usernames": [user]})
         policies.append({"id": user, "rules": ids, "subjects": [user]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
+
+
+@dataclass
+class Identity:
+    """A TLS identity the CA signed: a certificate and its private key."""
+
+    cert: Path
+    key: Path
 
 
 @dataclass
@@ -86,6 +104,7 @@ class Certificates:
     ca_key: Path
     router_cert: Path
     router_key: Path
+    clients: dict[str, Identity] = field(default_factory=dict)  # user -> its own (CN = user)
 
 
 @dataclass
@@ -104,20 +123,25 @@ class Profile:
             "transport": {
                 "link": {"tls": {"listen_certificate": str(self.certs.router_cert),
                                  "listen_private_key": str(self.certs.router_key),
-                                 "root_ca_certificate": str(self.certs.ca_cert)}},
+                                 "root_ca_certificate": str(self.certs.ca_cert),
+                                 "enable_mtls": True}},  # a client must show a cert of the CA
                 "auth": {"usrpwd": {"dictionary_file": str(self.passwords)}},
             },
             "access_control": access_control(self.mission, self.n_vehicles),
         }
 
     def client_extra(self, user: str | None) -> dict:
-        """TLS (the CA to check the router against) and the user's own credentials;
-        user None: TLS only, no credentials (what an outsider has)."""
-        transport: dict = {"link": {"tls": {"root_ca_certificate": str(self.certs.ca_cert)}}}
+        """TLS (the CA to check the router against) with the user's own certificate, and
+        its password; user None: TLS only, neither (what an outsider has)."""
+        tls: dict = {"root_ca_certificate": str(self.certs.ca_cert)}
+        transport: dict = {"link": {"tls": tls}}
         if user is not None:
             if user not in self.credentials:
                 raise KeyError(f"no credentials for user {user!r}; the profile has "
                                f"{', '.join(self.credentials)}")
+            me = self.certs.clients[user]
+            tls.update(enable_mtls=True, connect_certificate=str(me.cert),
+                       connect_private_key=str(me.key))
             transport["auth"] = {"usrpwd": {"user": user,
                                             "password": self.credentials[user]}}
         return {"transport": transport}
@@ -126,21 +150,34 @@ class Profile:
 def make_profile(dir: Path, mission: str, n_vehicles: int,
                  hosts: tuple[str, ...] = ("127.0.0.1", "localhost"),
                  days: int = 7) -> Profile:
-    """CA, router certificate for `hosts`, a random password per service, the router's
-    password file: everything a secure mission needs, written under dir."""
+    """CA, router certificate for `hosts`, a certificate and a random password per
+    service, the router's password file: everything a secure mission needs, under dir.
+    If any of it fails, what this call wrote is removed (a half profile, or a CA key
+    left behind, is worse than none) and the error says what failed."""
     Keys(mission)  # a clear error for a bad mission name
-    dir = _private_dir(Path(dir).resolve())  # configs name files by absolute path
-    certs = make_certificates(dir / "tls", hosts, days)
-    credentials = {u: secrets.token_urlsafe(24) for u in service_users(n_vehicles)}
-    passwords = write_private(dir / "passwords",
-                              "".join(f"{u}:{p}\n" for u, p in credentials.items()))
+    dir = Path(dir).resolve()  # configs name files by absolute path
+    new = not dir.exists()
+    users = service_users(n_vehicles)
+    passwords = dir / "passwords"
+    try:
+        _private_dir(dir)
+        certs = make_certificates(dir / "tls", hosts, days, users)
+        credentials = {u: secrets.token_urlsafe(24) for u in users}
+        write_private(passwords, "".join(f"{u}:{p}\n" for u, p in credentials.items()))
+    except BaseException:
+        _remove(passwords)
+        if new:
+            shutil.rmtree(dir, ignore_errors=True)
+        raise
     return Profile(dir, mission, n_vehicles, certs, passwords, credentials)
 
 
 def make_certificates(dir: Path, hosts: tuple[str, ...] = ("127.0.0.1", "localhost"),
-                      days: int = 7) -> Certificates:
-    """A CA and a router certificate it signs, valid for `hosts` (IP or DNS
-    subjectAltNames; Zenoh's TLS client checks the address it connects to against them)."""
+                      days: int = 7, users: list[str] | tuple[str, ...] = ()) -> Certificates:
+    """A CA, a router certificate it signs, valid for `hosts` (IP or DNS subjectAltNames;
+    Zenoh's TLS client checks the address it connects to against them), and a client
+    certificate per user (CN = the user: the router's access control checks it beside
+    the password). Every file 0600; on failure none of the files it names is left."""
     openssl = shutil.which("openssl")
     if openssl is None:
         raise RuntimeError("openssl: not found on PATH; it makes the TLS certificates of "
@@ -149,28 +186,23 @@ def make_certificates(dir: Path, hosts: tuple[str, ...] = ("127.0.0.1", "localho
         raise ValueError("hosts: expected at least one router address for the certificate")
     dir = _private_dir(dir)
     c = Certificates(dir / "ca-cert.pem", dir / "ca-key.pem", dir / "router-cert.pem",
-                     dir / "router-key.pem")
+                     dir / "router-key.pem",
+                     {u: Identity(dir / f"{u}-cert.pem", dir / f"{u}-key.pem") for u in users})
     san = ",".join(f"{'IP' if _is_ip(h) else 'DNS'}:{h}" for h in hosts)
-    ext = write_private(dir / "router-ext.cnf",
-                        f"subjectAltName={san}\nbasicConstraints=critical,CA:FALSE\n"
-                        "keyUsage=critical,digitalSignature\nextendedKeyUsage=serverAuth\n")
-    csr = dir / "router.csr"
-    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
     try:
-        _openssl(openssl, "req", "-x509", *ec, "-keyout", c.ca_key, "-out", c.ca_cert,
+        _openssl(openssl, "req", "-x509", *EC_KEY, "-keyout", c.ca_key, "-out", c.ca_cert,
                  "-days", days, "-sha256", "-subj", "/CN=smc-search CA",
                  "-addext", "basicConstraints=critical,CA:TRUE",
                  "-addext", "keyUsage=critical,keyCertSign,cRLSign")
-        _openssl(openssl, "req", *ec, "-keyout", c.router_key, "-out", csr,
-                 "-subj", f"/CN={hosts[0]}")
-        _openssl(openssl, "x509", "-req", "-in", csr, "-CA", c.ca_cert, "-CAkey", c.ca_key,
-                 "-set_serial", secrets.randbits(63), "-days", days, "-sha256",
-                 "-extfile", ext, "-out", c.router_cert)
-    finally:
-        csr.unlink(missing_ok=True)
-        ext.unlink(missing_ok=True)
-    for f in (c.ca_cert, c.ca_key, c.router_cert, c.router_key):
-        f.chmod(0o600)  # in a 0700 folder from the start
+        _protect(c.ca_cert, c.ca_key)
+        _issue(openssl, c, Identity(c.router_cert, c.router_key), hosts[0],
+               f"subjectAltName={san}\nextendedKeyUsage=serverAuth\n", days)
+        for user, me in c.clients.items():
+            _issue(openssl, c, me, user, "extendedKeyUsage=clientAuth\n", days)
+    except BaseException:
+        _remove(c.ca_cert, c.ca_key, c.router_cert, c.router_key,
+                *(f for me in c.clients.values() for f in (me.cert, me.key)))
+        raise
     return c
 
 
@@ -204,6 +236,37 @@ def _private_dir(dir: Path) -> Path:
     return dir
 
 
+def _issue(openssl: str, ca: Certificates, me: Identity, cn: str, extensions: str,
+           days: int) -> None:
+    """A new key and a certificate for CN=cn signed by the CA, an end entity's (not a CA)
+    with `extensions` (subjectAltName, extendedKeyUsage)."""
+    csr, ext = me.cert.with_suffix(".csr"), me.cert.with_suffix(".cnf")
+    write_private(ext, "basicConstraints=critical,CA:FALSE\n"
+                       "keyUsage=critical,digitalSignature\n" + extensions)
+    try:
+        _openssl(openssl, "req", *EC_KEY, "-keyout", me.key, "-out", csr, "-subj", f"/CN={cn}")
+        _openssl(openssl, "x509", "-req", "-in", csr, "-CA", ca.ca_cert, "-CAkey", ca.ca_key,
+                 "-set_serial", secrets.randbits(63), "-days", days, "-sha256",
+                 "-extfile", ext, "-out", me.cert)
+    finally:
+        _remove(csr, ext)
+    _protect(me.cert, me.key)
+
+
+def _protect(*files: Path) -> None:
+    for f in files:
+        f.chmod(0o600)  # in a 0700 folder from the start
+
+
+def _remove(*files: Path) -> None:
+    """Remove what a failed call wrote, as far as it can (the failure is what matters)."""
+    for f in files:
+        try:
+            f.unlink(missing_ok=True)
+        except OSError:
+            pass
+
+
 def _is_ip(host: str) -> bool:
     try:
         ipaddress.ip_address(host)
@@ -213,11 +276,12 @@ def _is_ip(host: str) -> bool:
 
 
 def _openssl(openssl: str, *args) -> None:
+    """Run openssl; its failure as one line (openssl's own message names the file)."""
     argv = [openssl, *map(str, args)]
     done = subprocess.run(argv, capture_output=True, text=True, stdin=subprocess.DEVNULL)
     if done.returncode != 0:
-        raise RuntimeError(f"openssl {args[0]} failed (code {done.returncode}): "
-                           f"{done.stderr.strip()[-500:]}")
+        said = " | ".join(line.strip() for line in done.stderr.splitlines() if line.strip())
+        raise RuntimeError(f"openssl {args[0]} failed (code {done.returncode}): {said[:400]}")
 
 
 # -- a deployment's files ---------------------------------------------------------------------
@@ -237,15 +301,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--days", type=int, default=365, help="certificate validity")
     args = p.parse_args(argv)
     hosts = tuple(args.hosts or ["127.0.0.1"])
-    profile = make_profile(args.dir, args.mission, args.vehicles, hosts, args.days)
-    zenoh_dir = _private_dir(profile.dir / "zenoh")
-    write_private_config(zenoh_dir / "router.json5", zb.router_config(
-        f"tls/0.0.0.0:{args.port}", **profile.router_extra()))
-    for user in profile.credentials:
-        write_private_config(zenoh_dir / f"{user}.json5", zb.client_config(
-            f"tls/{hosts[0]}:{args.port}", **profile.client_extra(user)))
-    print(f"wrote {profile.dir}/tls/, {profile.passwords.name}, zenoh/router.json5 and "
-          f"zenoh/<user>.json5 for {', '.join(profile.credentials)}")
+    try:
+        profile = make_profile(args.dir, args.mission, args.vehicles, hosts, args.days)
+        zenoh_dir = _private_dir(profile.dir / "zenoh")
+        write_private_config(zenoh_dir / "router.json5", zb.router_config(
+            f"tls/0.0.0.0:{args.port}", **profile.router_extra()))
+        for user in profile.credentials:
+            write_private_config(zenoh_dir / f"{user}.json5", zb.client_config(
+                f"tls/{hosts[0]}:{args.port}", **profile.client_extra(user)))
+    except (OSError, RuntimeError, ValueError) as e:  # a folder or file in the way, openssl
+        print(f"{p.prog}: error: {e}", file=sys.stderr)
+        return 2  # bad input (smc.app.errors.USAGE)
+    print(f"wrote {profile.dir}/tls/ (CA, router and <user> certificates), "
+          f"{profile.passwords.name}, zenoh/router.json5 and zenoh/<user>.json5 for "
+          f"{', '.join(profile.credentials)}")
     return 0
 
 
