@@ -6,6 +6,13 @@ acceleration, a turn-rate limit on the ground track, an acceleration limit, and 
 first-order lag between commanded and achieved acceleration. The vehicle's air-relative
 velocity is integrated; wind (mean plus Ornstein-Uhlenbeck gusts) adds to it. Vertical:
 altitude hold with a climb-rate limit. Compiled: one call integrates one state period.
+
+The airframe ([vehicle_sim] airframe) bounds what is flown, not only what is asked: the
+achieved acceleration's lateral part is held to the turn-rate limit too (the lag alone let
+the ground track turn at 0.76 rad/s against a limit of 0.6), and to g tan(bank_max) for a
+fixed wing, whose airspeed never falls below stall_speed. A helicopter hovers: it has no
+least speed (tracking a command at the planner's v_min it slows below it to take up
+along-track error and gusts: to 3 ft/s in bimodal).
 """
 
 from __future__ import annotations
@@ -44,10 +51,29 @@ def command_reference(t, x, y, heading, speed, turn_rate):
 
 
 def params_vector(spec) -> np.ndarray:
-    """Kernel parameters from a VehicleSimSpec."""
+    """Kernel parameters from a VehicleSimSpec, the airframe's limits last."""
+    fixed_wing = spec.airframe == "fixed-wing"
+    v_stall = spec.stall_speed if fixed_wing else 0.0
+    lat_max = spec.gravity * math.tan(math.radians(spec.bank_max)) if fixed_wing else math.inf
     return np.array([spec.kp, spec.kd, spec.lag, spec.accel_max, spec.turn_rate_max,
                      spec.speed_max, spec.climb_rate_max, spec.kz, spec.gust_tau,
-                     spec.gust_sigma])
+                     spec.gust_sigma, v_stall, lat_max])
+
+
+@njit(cache=True, inline="always")
+def _turn_limited(ax, ay, vgx, vgy, w_max, lat_max):
+    """(ax, ay) with its part lateral to the ground velocity within min(w_max |v_g|,
+    lat_max); unchanged near hover (|v_g| <= 0.5), where the track has no direction."""
+    vg = math.hypot(vgx, vgy)
+    if vg <= 0.5:
+        return ax, ay
+    nx, ny = -vgy / vg, vgx / vg
+    lat = ax * nx + ay * ny
+    lim = min(w_max * vg, lat_max)
+    if abs(lat) <= lim:
+        return ax, ay
+    corr = lat - math.copysign(lim, lat)
+    return ax - corr * nx, ay - corr * ny
 
 
 @njit(cache=True)
@@ -59,9 +85,9 @@ def fly(state, n_sub, dt, t0, mode, ct, cx, cy, cvx, cvy, cax, cay, goal_x, goal
     goal_speed and holds there; HOLD_VELOCITY commands zero acceleration.
     noise: (n_sub, 2) standard normals driving the gusts.
     """
-    kp, kd, lag, a_max, w_max, v_max, climb, kz, g_tau, g_sigma = (
+    kp, kd, lag, a_max, w_max, v_max, climb, kz, g_tau, g_sigma, v_stall, lat_max = (
         params[0], params[1], params[2], params[3], params[4], params[5], params[6],
-        params[7], params[8], params[9])
+        params[7], params[8], params[9], params[10], params[11])
     g_gain = g_sigma * math.sqrt(2.0 * dt / g_tau)
     idx = 0
     n_ref = ct.shape[0]
@@ -96,15 +122,7 @@ def fly(state, n_sub, dt, t0, mode, ct, cx, cy, cvx, cvy, cax, cay, goal_x, goal
         else:
             acx, acy = 0.0, 0.0
         # turn-rate limit on the ground track: |lateral acceleration| <= w_max |v_g|
-        vg = math.hypot(vgx, vgy)
-        if vg > 0.5:
-            nx, ny = -vgy / vg, vgx / vg
-            lat = acx * nx + acy * ny
-            lim = w_max * vg
-            if abs(lat) > lim:
-                corr = lat - math.copysign(lim, lat)
-                acx -= corr * nx
-                acy -= corr * ny
+        acx, acy = _turn_limited(acx, acy, vgx, vgy, w_max, lat_max)
         a = math.hypot(acx, acy)
         if a > a_max:
             acx *= a_max / a
@@ -119,6 +137,13 @@ def fly(state, n_sub, dt, t0, mode, ct, cx, cy, cvx, cvy, cax, cay, goal_x, goal
         if sp > v_max:
             state[VX] *= v_max / sp
             state[VY] *= v_max / sp
+        elif sp < v_stall:  # a fixed wing flies on at its stall speed, on its heading
+            if sp > 1e-9:
+                state[VX] *= v_stall / sp
+                state[VY] *= v_stall / sp
+            else:
+                state[VX] = v_stall * math.cos(state[HEADING])
+                state[VY] = v_stall * math.sin(state[HEADING])
         # gusts: Ornstein-Uhlenbeck, exact in distribution for the step
         state[GX] += -gx_ * dt / g_tau + g_gain * noise[i, 0]
         state[GY] += -gy_ * dt / g_tau + g_gain * noise[i, 1]
@@ -128,6 +153,9 @@ def fly(state, n_sub, dt, t0, mode, ct, cx, cy, cvx, cvy, cax, cay, goal_x, goal
         state[Y] += vgy * dt
         if math.hypot(vgx, vgy) > 0.5:
             state[HEADING] = math.atan2(vgy, vgx)
+        # the achieved acceleration within the limit too, on the track now flown: the lag
+        # must not turn it faster than the airframe can
+        state[AX], state[AY] = _turn_limited(state[AX], state[AY], vgx, vgy, w_max, lat_max)
         # altitude hold with a climb-rate limit
         vz_cmd = min(max(kz * (z_ref - state[Z]), -climb), climb)
         state[VZ] += (vz_cmd - state[VZ]) * k

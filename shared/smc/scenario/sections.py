@@ -216,10 +216,22 @@ class MissionSpec(_Spec):
             raise ValueError(f"seed: expected a whole number >= 0, got {self.seed}")
 
 
+Airframe = Literal["helicopter", "fixed-wing"]
+
+
 class VehicleSimSpec(_Spec):
     """The vehicle simulator's autopilot and disturbances (of higher fidelity than the
-    planner's model). Lengths in the scenario's units (defaults given in feet, converted)."""
+    planner's model). Lengths in the scenario's units (defaults given in feet, converted).
 
+    The airframe bounds what is flown, whatever is commanded: a helicopter (the paper's Maxi
+    Joker) hovers, turns its ground track at most turn_rate_max and flies at most speed_max;
+    a fixed wing also keeps its airspeed at or above stall_speed and banks at most bank_max
+    (a turn's lateral acceleration g tan(bank_max))."""
+
+    airframe: Airframe = "helicopter"
+    stall_speed: float = 5.0  # fixed wing: least airspeed [length/s]
+    bank_max: float = 30.0  # fixed wing: bank limit [degrees]
+    gravity: float = 9.80665 / 0.3048  # g [length/s^2] (in feet), for the bank limit
     state_rate: float = 10.0  # Hz of published state estimates
     physics_dt: float = 0.02  # integration step [s]
     kp: float = 1.0  # position feedback [1/s^2]
@@ -240,17 +252,23 @@ class VehicleSimSpec(_Spec):
     command_timeout: float = 2.0  # loiter when no fresh command for this long [s]
     lengths: ClassVar[dict[str, int]] = {
         "accel_max": 1, "speed_max": 1, "climb_rate_max": 1, "wind_speed": 1,
-        "gust_sigma": 1, "noise_position": 1, "noise_velocity": 1}
+        "gust_sigma": 1, "noise_position": 1, "noise_velocity": 1, "stall_speed": 1,
+        "gravity": 1}
 
     def __post_init__(self) -> None:
         for name in self.__struct_fields__:
             val = getattr(self, name)
-            if not (math.isfinite(val) and val >= 0):
+            if name != "airframe" and not (math.isfinite(val) and val >= 0):
                 raise ValueError(f"{name}: expected a finite, non-negative number, got {val}")
         for name in ("state_rate", "physics_dt", "lag", "accel_max", "turn_rate_max",
-                     "speed_max", "climb_rate_max", "gust_tau", "command_timeout"):
+                     "speed_max", "climb_rate_max", "gust_tau", "command_timeout", "gravity"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name}: expected a positive number")
+        if not 0 < self.bank_max < 90:
+            raise ValueError(f"bank_max: expected degrees in (0, 90), got {self.bank_max}")
+        if self.airframe == "fixed-wing" and not self.stall_speed < self.speed_max:
+            raise ValueError(f"stall_speed: expected below speed_max ({self.speed_max}) for "
+                             f"a fixed wing, got {self.stall_speed}")
 
 
 class AutopilotSpec(_Spec):
