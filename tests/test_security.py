@@ -193,6 +193,45 @@ def test_only_the_station_answers_for_the_start_and_no_one_fakes_a_token(router)
         assert alive == {keys.alive("vehicle-sim", 1)}
 
 
+@pytest.mark.parametrize("damage", ["garbage", "cut short", "missing"])
+def test_a_damaged_certificate_or_key_is_named_when_the_config_loads(tmp_path, damage):
+    """Zenoh would say "Unable to connect to any of [tls/...]" (a client) or "no root trust
+    anchors" (a router), naming no file; loading the config names it, and why."""
+    profile = security.make_profile(tmp_path / "secure", MISSION, 2)
+    me = profile.certs.clients["fusion"]
+    cfg = security.write_private_config(tmp_path / "fusion.json5", zb.client_config(
+        "tls/127.0.0.1:1", **profile.client_extra("fusion")))
+    zb.load_config(cfg)  # the control: the profile as made loads
+    for f, field in ((profile.certs.ca_cert, "root_ca_certificate"),
+                     (me.cert, "connect_certificate"), (me.key, "connect_private_key")):
+        good = f.read_bytes()
+        _damage(f, damage)
+        with pytest.raises(ValueError, match=f"^{f}: .*{field} in {cfg}"):
+            zb.load_config(cfg)
+        f.write_bytes(good)
+
+
+@pytest.mark.parametrize("who", ["router", "fusion"])
+def test_a_router_or_service_given_a_damaged_certificate_exits_2_in_one_line(tmp_path, who):
+    profile = security.make_profile(tmp_path / "secure", MISSION, 2)
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    if who == "router":
+        cfg = zb.router_config(endpoint, **profile.router_extra())
+        argv = ["-m", "smc.launch.router"]
+    else:
+        cfg = zb.client_config(endpoint, **profile.client_extra(who))
+        argv = ["-m", "smc_services.fusion", "--scenario", "bimodal", "--mission", MISSION,
+                "--zenoh"]
+    path = security.write_private_config(tmp_path / f"{who}.json5", cfg)
+    _damage(profile.certs.ca_cert, "cut short")
+    done = subprocess.run([sys.executable, *argv, *(["--config"] if who == "router" else []),
+                           str(path)], capture_output=True, text=True, timeout=60,
+                          stdin=subprocess.DEVNULL)
+    said = (done.stdout + done.stderr).strip().splitlines()
+    assert done.returncode == 2, said
+    assert len(said) == 1 and f"{profile.certs.ca_cert}: a damaged PEM certificate" in said[0]
+
+
 def test_a_profile_that_cannot_be_made_leaves_nothing_behind(tmp_path):
     """openssl cannot write the router's key (a folder in its place), after the CA was
     made: nothing of this profile is left (no CA key), and the command says so in one
@@ -323,6 +362,17 @@ def deliveries(router, listeners: dict[str, str], sends, kind,
             time.sleep(0.1)
         time.sleep(0.2)  # the last puts in flight
     return got
+
+
+def _damage(f: Path, how: str) -> None:
+    """Spoil a PEM file: replace it with garbage, cut it short (its END line kept, as a
+    truncated copy would not, so that only its contents are wrong) or remove it."""
+    if how == "missing":
+        f.unlink()
+        return
+    text = f.read_text()
+    lines = text.splitlines()
+    f.write_text("garbage\n" if how == "garbage" else "\n".join(lines[:2] + lines[-1:]) + "\n")
 
 
 def _without_nulls(x):

@@ -21,7 +21,11 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="%(asctime)s router %(levelname)s %(message)s")
     log = logging.getLogger("smc.router")
-    cfg = zb.load_config(args.config) if args.config else zb.router_config(args.listen)
+    try:
+        cfg = zb.load_config(args.config) if args.config else zb.router_config(args.listen)
+    except (FileNotFoundError, ValueError) as e:  # the config, or a file it names
+        log.error("%s", e)
+        return 2
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
