@@ -193,6 +193,48 @@ def test_only_the_station_answers_for_the_start_and_no_one_fakes_a_token(router)
         assert alive == {keys.alive("vehicle-sim", 1)}
 
 
+@pytest.mark.zenoh
+def test_the_router_logs_and_counts_what_it_denies(tmp_path):
+    """Denied puts (plain and by a declared publisher), a session whose password and
+    certificate are two services', a client without a certificate and one with a wrong
+    password, at a router of their own (its log complete once it has stopped); what is
+    allowed leaves no line, and each denial's lines are capped."""
+    profile = security.make_profile(tmp_path / "secure", MISSION, 2)
+    keys, log = Keys(MISSION), tmp_path / "router.log"
+    with secure_router(profile, log) as endpoint, ExitStack() as stack:
+        for how in (dict(user="fusion", cert=None),
+                    dict(user=None, cert="fusion", usrpwd={"user": "fusion", "password": "x"})):
+            with pytest.raises(zenoh.ZError):
+                client(profile, endpoint, **how).close()
+        ear = stack.enter_context(client(profile, endpoint, "recorder"))  # so puts are sent
+        stack.callback(ear.declare_subscriber("**", lambda sample: None).undeclare)
+        fusion = stack.enter_context(client(profile, endpoint, "fusion"))
+        impostor = stack.enter_context(client(profile, endpoint, "vehicle-sim-1",
+                                              cert="atr-sensor-0"))
+        pub = fusion.declare_publisher(keys.command(0))
+        stack.callback(pub.undeclare)
+        time.sleep(0.5)  # the routes, to the ear's subscription
+        for _ in range(25):
+            fusion.put(keys.state(1), b"x")
+            pub.put(b"x")
+            fusion.put(keys.targets(), b"x")  # its own: allowed
+        time.sleep(0.5)
+        zid = str(impostor.zid())  # its puts: denied, but Zenoh writes no line for them
+    assert security.denials(log) == {
+        "fusion: Put (ingress) on smc/sec/vehicle/1/state": 25,
+        "fusion: Put (ingress) on smc/sec/vehicle/0/command": 25,
+        f"{zid}: session (a user and certificate of no service)": 1,
+        "tls: peer sent no certificates": 1,
+        "usrpwd: Invalid password.": 1,
+    }
+    text = log.read_text()
+    assert "authorized" not in text  # no decision of Zenoh's own, allowed or not
+    said = [line for line in text.splitlines() if "fusion: Put (ingress) on smc/sec/vehicle/1"
+            in line]
+    assert [line.rsplit(" (", 1)[1] for line in said] == ["#1)", "#2)", "#3)", "#10)",
+                                                          "#25, at exit)"]
+
+
 @pytest.mark.parametrize("damage", ["garbage", "cut short", "missing"])
 def test_a_damaged_certificate_or_key_is_named_when_the_config_loads(tmp_path, damage):
     """Zenoh would say "Unable to connect to any of [tls/...]" (a client) or "no root trust
@@ -320,6 +362,9 @@ def test_smc_run_secure_flies_and_keeps_its_secrets(tmp_path):
     assert (out / "secure" / "tls" / "ca-cert.pem").exists()
     for f in [out / "mission.mcap", out / "logs", *(out / "logs").iterdir()]:
         assert (f.stat().st_mode & 0o077) == 0, f  # the log and the record: ours alone
+    router_log = out / "logs" / "router.log"
+    assert security.denials(router_log) == {}  # a mission of its own services: no denial
+    assert router_log.stat().st_size < 20_000  # Zenoh's TRACE decisions did not reach it
     left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
     assert not left.stdout.split()
 

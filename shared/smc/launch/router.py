@@ -1,5 +1,6 @@
 """A Zenoh router as a plain Python process (no zenohd binary exists for these machines):
-`python -m smc.launch.router --config ROUTER.json5` or `--listen tcp/127.0.0.1:7447`."""
+`python -m smc.launch.router --config ROUTER.json5` or `--listen tcp/127.0.0.1:7447`.
+With access control in its config, what it denies is in its log (security.denials)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import signal
 import sys
 import threading
 
+from smc.launch import security
 from smc.runtime import zenoh_bus as zb
 
 
@@ -29,16 +31,17 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    try:
-        session = zb.open_session(cfg)
-    except Exception as e:
-        log.error("cannot start the router: %s", e)
-        return 3
-    with session:
-        log.info("router %s up", session.zid())
-        while not stop.wait(0.2):
-            pass
-    log.info("router stopped")
+    with security.denials_logged(bool(zb.setting(cfg, "access_control/enabled"))) as zlog:
+        try:
+            session = zb.open_session(cfg, log=zlog)
+        except Exception as e:
+            log.error("cannot start the router: %s", e)
+            return 3
+        with session:
+            log.info("router %s up", session.zid())
+            while not stop.wait(0.2):
+                pass
+        log.info("router stopped")
     return 0
 
 

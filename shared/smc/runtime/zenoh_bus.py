@@ -98,8 +98,9 @@ def load_config(path) -> zenoh.Config:
     return cfg
 
 
-def open_session(cfg) -> zenoh.Session:
-    zenoh.init_log_from_env_or("error")
+def open_session(cfg, log: str = "error") -> zenoh.Session:
+    """A session; `log`: Zenoh's log filter (RUST_LOG syntax) unless RUST_LOG is set."""
+    zenoh.init_log_from_env_or(log)
     if isinstance(cfg, dict):
         cfg = zenoh.Config.from_json5(json.dumps(cfg))
     return zenoh.open(cfg)
