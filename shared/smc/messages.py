@@ -152,6 +152,16 @@ class MissionStart(_Message, tag="mission_start/1"):
     duration: NonNeg
 
 
+class MissionStop(_Message, tag="mission_stop/1"):
+    """Announced by the station (`smc stop`): the mission that started at `wall_start` ends
+    at mission time t, as it would at its duration's end (vehicles return and land). A
+    stop stamped for another start is no stop of this one."""
+
+    mission: str
+    wall_start: Annotated[float, Meta(ge=0.0, le=1e11)]  # the MissionStart it ends
+    t: Time  # mission time of the stop, by the station's clock
+
+
 Count = Annotated[int, Meta(ge=0)]
 
 
@@ -170,9 +180,9 @@ class Health(_Message, tag="health/1"):
 
 
 ALL_TYPES = (VehicleState, TruePose, TrajectoryCommand, Look, TargetBeliefs, MissionStatus,
-             MissionStart, Health)
+             MissionStart, MissionStop, Health)
 Message = (VehicleState | TruePose | TrajectoryCommand | Look | TargetBeliefs | MissionStatus
-           | MissionStart | Health)
+           | MissionStart | MissionStop | Health)
 
 ENCODING = "application/x-msgpack"
 

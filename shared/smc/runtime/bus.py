@@ -117,6 +117,9 @@ class Keys:
     def start(self) -> str:
         return self._k("mission", "start")
 
+    def stop(self) -> str:
+        return self._k("mission", "stop")
+
     def health(self, role="*", ident="*") -> str:
         return self._k("health", role, ident)
 

@@ -23,8 +23,9 @@ class Role:
 
 
 ROLES: tuple[Role, ...] = (
-    # the ground station: the launcher or `smc start` (announces the start, watches status)
-    Role("station", False, None, lambda k, i: [k.start()]),
+    # the ground station: the launcher, `smc start` and `smc stop` (announces the start and
+    # the stop, watches status)
+    Role("station", False, None, lambda k, i: [k.start(), k.stop()]),
     Role("recorder", False, "smc_services.recorder", lambda k, i: [k.health("recorder", i)]),
     Role("fusion", False, "smc_services.fusion",
          lambda k, i: [k.targets(), k.health("fusion", i)]),
