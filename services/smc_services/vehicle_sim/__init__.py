@@ -94,6 +94,10 @@ class VehicleSim(Service):
             self._publish()
         self.ctx.clock.every(1.0 / self.spec.state_rate, self.tick)
 
+    def finished(self) -> bool:
+        """Done with an ended mission once the vehicle has landed."""
+        return self.mode == "landed"
+
     def on_command(self, key: str, cmd: TrajectoryCommand) -> None:
         if not self._started:  # a restarted simulator hears commands before its clock runs
             return

@@ -7,6 +7,10 @@ at once. A service with state worth keeping restores it in start() (`Context.res
 saves it as it goes (`Context.checkpoint`): into a file with a state folder (`smc service
 --state DIR`), into memory in the in-process simulator when it may restart a node
 (smc.app.simulated), the same checkpoint either way; both do nothing without one.
+
+A mission ends at `Context.end` (its duration, or a stop's time); a service whose work goes
+on after that (a vehicle flying home) says when it is done (`Service.finished`), and the
+transport then stops it (a process then waits for the next mission: smc.launch.node).
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ class Context:
     # when the mission ends (mission s): the launcher's MissionStart says, within the
     # scenario's T_f; until it does, the mission model's (T_f, or smc sim --duration)
     duration: float | None = None
+    run: float | None = None  # the mission run: its announced start (wall s), set at the go
     rejections: Rejections = field(init=False)
     gates: Gates = field(init=False)  # the plausibility gates of this mission (smc.gates)
 
@@ -48,6 +53,17 @@ class Context:
     def end(self) -> float:
         """Mission time at which this mission ends: vehicles return and land then."""
         return self.mission.duration if self.duration is None else self.duration
+
+    @property
+    def over_by(self) -> float:
+        """Mission time by which an ended mission is over for every service, whatever it
+        waits for: the end, plus twice the time to cross the vehicle fence at v_max and
+        descend from the top of the altitude band at the climb limit, plus 30 s (a vehicle
+        that has not landed by then is not waited for)."""
+        v = self.gates.fence.vertices
+        across = float(np.hypot(*np.ptp(v, axis=0))) / self.mission.limits.v_max
+        down = self.gates.z_range[1] / self.mission.scenario.vehicle_sim.climb_rate_max
+        return self.end + 2.0 * (across + down) + 30.0
 
     def rng(self, role: str) -> np.random.Generator:
         """A generator seeded by (mission seed, role, id): reproducible and independent.
@@ -95,6 +111,11 @@ class Service:
 
     def start(self) -> None:
         """Mission time 0: declare timers here."""
+
+    def finished(self) -> bool:
+        """Once the mission has ended: is this service done with it? By default at once;
+        one with work after the end (a vehicle to land) says when it is done."""
+        return True
 
     def stop(self) -> None:
         """Clean shutdown (timers are cancelled by the transport)."""
