@@ -2,25 +2,43 @@
 
     subscribes  smc/<m>/**                       every valid message
                 liveliness smc/<m>/alive/**      joins and leaves, as `alive` events
-    writes      an MCAP file (option `path`): one channel per key, JSON messages with JSON
-                schemas, the scenario as an attachment; written through (unchunked, every
-                message handed to the kernel as it is recorded), so a SIGKILL loses no
-                message it has handled, only the file's footer. A restarted recorder writes
-                a new segment (LOG.1.mcap, ...) and never overwrites; `smc export LOG.mcap`
-                reads every segment in order.
+    publishes   smc/<m>/health/recorder/0        Health: what it dropped, once a second
+    writes      an MCAP log (option `path`), from the go: one channel per key, JSON messages
+                with JSON schemas, the scenario as an attachment; written through
+                (unchunked, every message handed to the kernel as it is recorded), so a
+                SIGKILL loses no message it has handled, only the file's footer. Each
+                mission run writes segments of its own (LOG.mcap, then LOG.1.mcap, ...), as
+                does a restarted recorder; none is ever overwritten. `smc export LOG.mcap`
+                reads the segments of that segment's mission run (mcap_log.read_log).
+    options     path; max_segment_mb: a segment past this size is closed and the next one
+                begun; max_log_mb: every segment of the log together stays within this,
+                what would exceed it is dropped. Defaults: MAX_SEGMENT_MB, MAX_LOG_MB.
 
 Once a vehicle's landing is recorded, its states while it stays landed are not: the log
-stops growing when the mission is over. In the in-process simulator the same service
-writes to a `MemorySink` instead.
+stops growing when the mission is over, and the recorder is done with the mission once
+every vehicle has landed (the process then closes the segment and waits for the next
+mission). What it hears between two missions is no mission's and is not written, but for
+liveliness and the next start. Nothing is dropped unsaid: what the log's bound, the queue
+before the start or the gap between missions turned away is counted in its Health (and
+the mailbox's overflow, by the bus). In the
+in-process simulator the same service writes to a `MemorySink` instead.
 """
 
 from __future__ import annotations
 
-from smc.messages import TruePose, VehicleState
+from smc.messages import MissionStart, TruePose, VehicleState
+from smc.runtime.health import HEALTH_PERIOD
 from smc.runtime.service import Context, Service
 from smc_services.recorder.mcap_log import McapSink
 
-__all__ = ["McapSink", "MemorySink", "Recorder"]
+__all__ = ["MAX_LOG_MB", "MAX_SEGMENT_MB", "McapSink", "MemorySink", "Recorder"]
+
+MAX_SEGMENT_MB = 256.0  # a segment past this is closed, the next one begun
+MAX_LOG_MB = 4096.0  # every segment of the log together, earlier missions' included
+EARLY_MAX = 10_000  # what is kept of what comes before the go, to be written at it
+LOG_FULL = "not written: the log is full (max_log_mb)"
+EARLY_FULL = f"not written: more than {EARLY_MAX} before the start"
+BETWEEN = "not written: heard between missions"
 
 
 class Recorder(Service):
@@ -28,14 +46,11 @@ class Recorder(Service):
 
     def __init__(self, ctx: Context):
         super().__init__(ctx)
-        sink = ctx.options.get("sink")
-        if sink is None:
-            path = ctx.options.get("path")
-            if not path:
-                raise ValueError("the recorder needs a log path (--log PATH)")
-            sink = McapSink(path, ctx.mission.scenario, ctx.keys.mission)
-            ctx.log.info("recording into %s", sink.path)
-        self.sink = sink
+        # in process, a MemorySink given; else the MCAP log, opened at the go (it is named
+        # after the mission run the start announces)
+        self.sink = ctx.options.get("sink")
+        if self.sink is None and not ctx.options.get("path"):
+            raise ValueError("the recorder needs a log path (--log PATH)")
         self.count = 0
         self.landed: set[int] = set()  # vehicles whose landing is recorded
         self.after_landing = 0  # their states not recorded since
@@ -46,7 +61,14 @@ class Recorder(Service):
         ctx.bus.watch_alive(ctx.keys.alive_all(), self.on_alive)
 
     def start(self) -> None:
+        if self.sink is None:
+            self.sink = self._open()
         self._write_early()
+        self.ctx.clock.every(HEALTH_PERIOD, self.report_health)
+
+    def finished(self) -> bool:
+        """Done with an ended mission once every vehicle's landing is recorded."""
+        return self.landed >= set(range(self.ctx.mission.n_vehicles))
 
     def on_message(self, key: str, msg) -> None:
         self.count += 1
@@ -54,9 +76,27 @@ class Recorder(Service):
             self.after_landing += 1
             return
         if self._early is not None:
-            self._early.append((self.sink.write, key, msg))
+            if self._between_missions(msg):
+                self.ctx.rejections(type(msg).__name__, key, BETWEEN)
+                return
+            self._keep_early(False, key, msg)
         else:
-            self.sink.write(self.ctx.clock.now(), key, msg)
+            self._write(self.ctx.clock.now(), key, msg)
+
+    def on_alive(self, key: str, alive: bool) -> None:
+        if self._early is not None:
+            self._keep_early(True, key, alive)
+        else:
+            self._write_alive(self.ctx.clock.now(), key, alive)
+
+    def stop(self) -> None:
+        # a mission that never started keeps what it heard; what is heard between two
+        # missions (a later run of the process, option first_run False) is not a log's
+        if self._early and self.sink is None and self.ctx.options.get("first_run", True):
+            self.sink = self._open()
+        if self.sink is not None:
+            self._write_early()
+            self.sink.close()
 
     def _still_landed(self, msg) -> bool:
         """A landed vehicle's state (and resting pose) once its landing is recorded: not
@@ -72,21 +112,45 @@ class Recorder(Service):
             return False
         return isinstance(msg, TruePose) and msg.vehicle in self.landed and msg.speed == 0.0
 
-    def on_alive(self, key: str, alive: bool) -> None:
-        if self._early is not None:
-            self._early.append((self.sink.write_alive, key, alive))
+    def _between_missions(self, msg) -> bool:
+        """Heard in a later run of the process before its start was taken: the last
+        mission's stragglers (a landed vehicle's states until its process is done), not
+        this mission's. A start itself is kept, as liveliness is."""
+        return not (self.ctx.options.get("first_run", True) or self.ctx.run is not None
+                    or isinstance(msg, MissionStart))
+
+    def _open(self) -> McapSink:
+        o, ctx = self.ctx.options, self.ctx
+        sink = McapSink(o["path"], ctx.mission.scenario, ctx.keys.mission, run=ctx.run,
+                        max_segment=_bytes(o.get("max_segment_mb", MAX_SEGMENT_MB)),
+                        max_log=_bytes(o.get("max_log_mb", MAX_LOG_MB)))
+        ctx.log.info("recording into %s", sink.path)
+        return sink
+
+    def _write(self, t: float, key: str, msg) -> None:
+        if self.sink.write(t, key, msg) is False:
+            self.ctx.rejections(type(msg).__name__, key, LOG_FULL)
+
+    def _write_alive(self, t: float, key: str, alive: bool) -> None:
+        if self.sink.write_alive(t, key, alive) is False:
+            self.ctx.rejections("alive event", key, LOG_FULL)
+
+    def _keep_early(self, alive: bool, key: str, what) -> None:
+        if len(self._early) < EARLY_MAX:
+            self._early.append((alive, key, what))
         else:
-            self.sink.write_alive(self.ctx.clock.now(), key, alive)
+            self.ctx.rejections("alive event" if alive else type(what).__name__, key,
+                                EARLY_FULL)
 
     def _write_early(self) -> None:
         early, self._early = self._early or [], None
         t = self.ctx.clock.now()
-        for write, key, what in early:
-            write(t, key, what)
+        for alive, key, what in early:
+            (self._write_alive if alive else self._write)(t, key, what)
 
-    def stop(self) -> None:
-        self._write_early()  # a mission that never started keeps what it heard
-        self.sink.close()
+
+def _bytes(mb: float | None) -> int | None:
+    return None if mb is None else int(mb * 1e6)
 
 
 class MemorySink:
@@ -96,11 +160,13 @@ class MemorySink:
         self.messages: list[tuple[float, str, object]] = []
         self.alive: list[tuple[float, str, bool]] = []
 
-    def write(self, t: float, key: str, msg) -> None:
+    def write(self, t: float, key: str, msg) -> bool:
         self.messages.append((t, key, msg))
+        return True
 
-    def write_alive(self, t: float, key: str, alive: bool) -> None:
+    def write_alive(self, t: float, key: str, alive: bool) -> bool:
         self.alive.append((t, key, alive))
+        return True
 
     def flush(self) -> None:
         pass
