@@ -4,6 +4,7 @@
     smc run SCENARIO [--vehicles N] [--speed X] [--duration S] [--seed N] --out DIR [--secure]
     smc export LOG.mcap|DIR --out DIR
     smc start --scenario FILE --zenoh CONFIG --mission NAME [--speed X] [--duration S]
+    smc stop --zenoh CONFIG --mission NAME [--timeout S]
     smc service NAME --scenario FILE --zenoh CONFIG [--id N] [--mission NAME] [--log PATH]
                      [--state DIR]
     smc evaluate search|coverage [...] --out DIR   (seeded Monte-Carlo, docs/results.md)
@@ -83,6 +84,13 @@ def _parser() -> argparse.ArgumentParser:
     st.add_argument("--timeout", type=_positive_float, default=300.0,
                     help="wall seconds to wait for every service (default 300)")
     st.set_defaults(func=_lazy('start'))
+
+    sp = sub.add_parser("stop", help="deployed: end the running mission, as its end would")
+    sp.add_argument("--zenoh", required=True, help="Zenoh client config (JSON5)")
+    sp.add_argument("--mission", required=True, help="mission name (key namespace)")
+    sp.add_argument("--timeout", type=_positive_float, default=30.0,
+                    help="wall seconds for every service to end it (default 30)")
+    sp.set_defaults(func=_cmd_stop)
 
     b = sub.add_parser("evaluate", help="seeded Monte-Carlo evaluation of search strategies")
     bsub = b.add_subparsers(dest="evaluation", required=True)
@@ -190,6 +198,12 @@ def _lazy(name: str):
     return command
 
 
+def _cmd_stop(args) -> int:
+    from smc.app import lifecycle
+
+    return lifecycle.stop(args)
+
+
 def _cmd_scenarios(args) -> int:
     for name in scenarios.shipped():
         print(f"{name:12s} {scenarios.load(name).description}")
@@ -251,15 +265,15 @@ def _cmd_evaluate_coverage(args) -> int:
 
 def _cmd_export(args) -> int:
     from smc.app.export import export_mcap
-    from smc_services.recorder.mcap_log import log_segments
+    from smc_services.recorder.mcap_log import run_segments
 
     log = args.log / "mission.mcap" if args.log.is_dir() else args.log
     if not log.is_file():
         print(f"smc: error: {log}: no such file", file=sys.stderr)
         return 2
     summary = export_mcap(log, args.out)
-    n = len(log_segments(log))
-    print(f"exported {log}{f' and its {n - 1} later segment(s)' if n > 1 else ''} "
+    n = len(run_segments(log))
+    print(f"exported {log}{f' and {n - 1} more segment(s) of its mission run' if n > 1 else ''} "
           f"({len(summary['vehicles'])} vehicle(s)) into {args.out}/")
     return 0
 

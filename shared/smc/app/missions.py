@@ -233,22 +233,13 @@ def _export_quietly(out: Path) -> None:
 
 
 def start(args) -> int:
-    import signal
-
-    from smc.launch.station import ZenohStation
-    from smc.runtime import zenoh_bus as zb
+    from smc.app import lifecycle
 
     sc = scenarios.load(args.scenario)
     n, duration = sc.vehicles.count, duration_of(sc, args.duration)
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    try:
-        station = ZenohStation(zb.load_config(args.zenoh), args.mission)
-    except (FileNotFoundError, ValueError) as e:
-        raise UsageError(f"--zenoh: {e}") from None
-    except Exception as e:  # zenoh's error: no router at the configured endpoint
-        print(f"smc: error: no Zenoh session with {args.zenoh}: {e}", file=sys.stderr)
+    stop = lifecycle.interrupt_event()
+    station = lifecycle.open_station(args.zenoh, args.mission)
+    if station is None:
         return errors.NO_ZENOH
     try:
         keys = station.keys
@@ -271,12 +262,15 @@ def start(args) -> int:
             return errors.MISSION_FAILED
         station.start_mission(args.speed, duration)
         print(f"mission {args.mission} started (x{args.speed:g}, {duration:g} s)")
-        while not stop.is_set() and station.mission_time() < duration:
+        while not stop.is_set() and station.stopped is None \
+                and station.mission_time() < duration:
             stop.wait(1.0)
             st = station.status[-1] if station.status else None
             if st is not None:
                 print(f"t={station.mission_time():7.1f} s  phi={st.phi}  live={st.live}",
                       flush=True)
+        if station.stopped is not None:
+            print(f"mission {args.mission} stopped at t={station.stopped.t:.1f} s (smc stop)")
     finally:
         station.close()
     return 0

@@ -4,18 +4,25 @@ service) and answers late joiners' queries for it. The launcher (`smc run`) and 
 run it over Zenoh (`ZenohStation`); on the in-process bus it runs like any service.
 
     subscribes  smc/<m>/coordinator/status        MissionStatus
-                liveliness smc/<m>/alive/**        who is up
+                smc/<m>/mission/stop              MissionStop: the end of its mission
+                liveliness smc/<m>/alive/**        who is up, who has left
     publishes   smc/<m>/mission/start             MissionStart, once
-    answers     smc/<m>/mission/start             the MissionStart, to late joiners
+                smc/<m>/mission/stop              MissionStop (`smc stop`: stop_mission)
+    answers     smc/<m>/mission/start             the MissionStart, to late joiners, until
+                                                  its mission is stopped
+
+Once its mission is stopped (`stopped`) a station answers no more, so that `smc start` may
+start the next; the `smc start` that started it returns.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable
 
-from smc.messages import MissionStart, MissionStatus
+from smc.messages import MissionStart, MissionStatus, MissionStop
 from smc.runtime import zenoh_bus as zb
 from smc.runtime.bus import Bus, Keys
 
@@ -35,9 +42,12 @@ class Station:
         self.speed = 1.0
         self._start: MissionStart | None = None
         self.running: MissionStart | None = None  # a start another station announced
+        self.stopped: MissionStop | None = None  # the stop of this station's mission
+        self.departures: Counter[str] = Counter()  # how often each token has vanished
         self._lock = threading.Lock()
         bus.watch_alive(self.keys.alive_all(), self._on_alive)
         bus.subscribe(self.keys.status(), MissionStatus, self._on_status)
+        bus.subscribe(self.keys.stop(), MissionStop, self._on_stop)
         bus.declare_queryable(self.keys.start(), lambda _key: self._start)
 
     def ask_started(self) -> None:
@@ -54,6 +64,17 @@ class Station:
         with self._lock:
             return want - self.alive
 
+    def present(self) -> dict[str, int]:
+        """The liveliness keys up now, each with how often it has vanished so far (a mark
+        for `left`)."""
+        with self._lock:
+            return {key: self.departures[key] for key in self.alive}
+
+    def left(self, marks: dict[str, int]) -> set[str]:
+        """Those of the marked keys (`present`) whose token has vanished since."""
+        with self._lock:
+            return {key for key, n in marks.items() if self.departures[key] > n}
+
     def start_mission(self, speed: float, duration: float) -> None:
         """Announce mission time 0, START_LEAD seconds from now, to every service."""
         self.speed = speed
@@ -61,6 +82,14 @@ class Station:
         self._start = MissionStart(mission=self.mission, wall_start=self.wall_start,
                                    speed=speed, duration=duration)
         self.bus.publish(self.keys.start(), self._start)
+
+    def stop_mission(self, start: MissionStart) -> MissionStop:
+        """Announce the end of the mission that `start` began, now (its mission time by
+        that start's clock); every service ends it as at its duration's end."""
+        t = max(0.0, (self.wall() - start.wall_start) * start.speed)
+        stop = MissionStop(mission=self.mission, wall_start=start.wall_start, t=t)
+        self.bus.publish(self.keys.stop(), stop)
+        return stop
 
     def mission_time(self) -> float:
         if self.wall_start is None:
@@ -73,6 +102,14 @@ class Station:
                 self.alive.add(key)
             else:
                 self.alive.discard(key)
+                self.departures[key] += 1
+
+    def _on_stop(self, _key: str, msg: MissionStop) -> None:
+        """The stop of this station's mission (one stamped for another start is not)."""
+        with self._lock:
+            if self._start is not None and (msg.mission, msg.wall_start) == \
+                    (self.mission, self._start.wall_start):
+                self.stopped, self._start = msg, None
 
     def _on_status(self, _key: str, msg: MissionStatus) -> None:
         with self._lock:
