@@ -213,7 +213,9 @@ def test_the_router_logs_and_counts_what_it_denies(tmp_path):
                                               cert="atr-sensor-0"))
         pub = fusion.declare_publisher(keys.command(0))
         stack.callback(pub.undeclare)
-        time.sleep(0.5)  # the routes, to the ear's subscription
+        deadline = time.monotonic() + 10.0  # fusion knows of the ear: its puts are sent
+        while not pub.matching_status and time.monotonic() < deadline:
+            time.sleep(0.05)
         for _ in range(25):
             fusion.put(keys.state(1), b"x")
             pub.put(b"x")
