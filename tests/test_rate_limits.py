@@ -96,7 +96,7 @@ def test_a_flood_on_a_state_key_is_cut_at_the_router_and_the_real_states_all_pas
     assert sent[0] > 20 * max(1, got["junk"])  # and it did send far more than that
 
 
-@pytest.mark.parametrize("name", ["router", "router-tls"])
+@pytest.mark.parametrize("name", ["router", "router-tls", "router-secure"])
 def test_the_shipped_router_configs_carry_the_generated_limits(name):
     shipped = zenoh.Config.from_file(str(ROOT / "deploy" / "zenoh" / f"{name}.json5"))
     want = rate_limits.downsampling(scenarios.Scenario(name="field-test"), Keys("field-test"),

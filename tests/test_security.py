@@ -309,6 +309,8 @@ def test_the_deployment_files_load_and_name_their_secrets(tmp_path):
     assert _without_nulls(json.loads(router.get_json("access_control"))) == \
         security.access_control("field-test", 2)
     assert Path(json.loads(router.get_json("transport/auth/usrpwd/dictionary_file"))).is_file()
+    limits = json.loads(router.get_json("downsampling"))[0]["rules"]  # smc.runtime.rate_limits
+    assert {"key_expr": "smc/field-test/vehicle/1/state", "freq": 100.0} in limits
     vehicle = zenoh.Config.from_file(str(zdir / "vehicle-sim-1.json5"))
     assert json.loads(vehicle.get_json("connect/endpoints")) == ["tls/10.0.0.5:7447"]
     assert json.loads(vehicle.get_json("transport/auth/usrpwd/user")) == "vehicle-sim-1"
@@ -334,6 +336,17 @@ def test_smc_run_secure_flies_and_keeps_its_secrets(tmp_path):
          "--duration", "40", "--out", str(out), "--quiet", "--secure"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     try:
+        # an outsider who knows the endpoint and the CA but has no certificate of its own
+        deadline = time.monotonic() + 120
+        while not (out / "logs" / "coordinator.log").exists() and p.poll() is None \
+                and time.monotonic() < deadline:
+            time.sleep(0.2)
+        endpoint = json.loads((out / "secure" / "zenoh-router.json5").read_text())[
+            "listen"]["endpoints"][0]
+        outsider = zb.client_config(endpoint, transport={"link": {"tls": {
+            "root_ca_certificate": str(out / "secure" / "tls" / "ca-cert.pem")}}})
+        with pytest.raises(zenoh.ZError):
+            zenoh.open(zenoh.Config.from_json5(json.dumps(outsider))).close()
         stdout, stderr = p.communicate(timeout=180)
     except subprocess.TimeoutExpired:
         p.send_signal(signal.SIGINT)  # the launcher stops its own processes
@@ -343,6 +356,10 @@ def test_smc_run_secure_flies_and_keeps_its_secrets(tmp_path):
             p.kill()
             p.wait()
     assert p.returncode == 0, stderr[-3000:]
+    # the refused connection is in the router's log, and the run's summary says so
+    refused = security.denials(out / "logs" / "router.log")
+    assert refused and all(k.startswith("tls: ") for k in refused), refused
+    assert f"smc: warning: the router denied {sum(refused.values())} attempt(s): " in stderr
     with open(out / "trajectory.csv") as f:
         rows = list(csv.DictReader(f))
     assert {r["vehicle"] for r in rows} == {"0", "1"}
@@ -365,7 +382,8 @@ def test_smc_run_secure_flies_and_keeps_its_secrets(tmp_path):
     for f in [out / "mission.mcap", out / "logs", *(out / "logs").iterdir()]:
         assert (f.stat().st_mode & 0o077) == 0, f  # the log and the record: ours alone
     router_log = out / "logs" / "router.log"
-    assert security.denials(router_log) == {}  # a mission of its own services: no denial
+    # nothing of the mission's own services was denied
+    assert all(k.startswith("tls: ") for k in security.denials(router_log))
     assert router_log.stat().st_size < 20_000  # Zenoh's TRACE decisions did not reach it
     left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
     assert not left.stdout.split()

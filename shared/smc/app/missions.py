@@ -142,6 +142,18 @@ def _say_rejections(summary: dict) -> None:
               file=sys.stderr)
 
 
+def _say_denials(router_log: Path) -> None:
+    """What the secure profile's router refused (its log, smc.launch.security), one line."""
+    from smc.launch.security import denials
+
+    found = denials(router_log)
+    if found:
+        top = sorted(found.items(), key=lambda kv: -kv[1])
+        what = "; ".join(f"{n} {k}" for k, n in top[:3]) + ("; ..." if len(top) > 3 else "")
+        print(f"smc: warning: the router denied {sum(found.values())} attempt(s): {what} "
+              f"(all in {router_log})", file=sys.stderr)
+
+
 def _tracking_text(summary: dict) -> str:
     err = summary.get("tracking_error")
     if not err:
@@ -209,6 +221,8 @@ def run(args) -> int:
           f"in {wall:.1f} s wall; {phi_text}{_tracking_text(summary)}; "
           f"log {launch.mcap}; wrote {out}/")
     _say_rejections(summary)
+    if args.secure:
+        _say_denials(out / "logs" / "router.log")
     failed = _say_health(summary, sc, n, flown)
     if launch.warnings:
         print(f"smc: warning: during the run: {summary_line(launch.warnings)}",

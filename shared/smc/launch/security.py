@@ -48,7 +48,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from smc.runtime import roles
+from smc import scenario as scenarios
+from smc.runtime import rate_limits, roles
 from smc.runtime.bus import Keys
 
 MEET = ["declare_subscriber", "declare_queryable", "query", "declare_liveliness_subscriber",
@@ -462,8 +463,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         profile = make_profile(args.dir, args.mission, args.vehicles, hosts, args.days)
         zenoh_dir = _private_dir(profile.dir / "zenoh")
+        limits = rate_limits.downsampling(scenarios.Scenario(name=args.mission),
+                                          Keys(args.mission), args.vehicles, speed=1.0)
         write_private_config(zenoh_dir / "router.json5", zb.router_config(
-            f"tls/0.0.0.0:{args.port}", **profile.router_extra()))
+            f"tls/0.0.0.0:{args.port}", **profile.router_extra(), downsampling=limits))
         for user in profile.credentials:
             write_private_config(zenoh_dir / f"{user}.json5", zb.client_config(
                 f"tls/{hosts[0]}:{args.port}", **profile.client_extra(user)))
