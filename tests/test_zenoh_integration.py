@@ -150,10 +150,16 @@ def test_the_gates_and_the_fence_hold_against_a_plain_zenoh_peer(mission):
     from smc.mission import Mission
     from smc.runtime import zenoh_bus as zb
 
+    from smc.runtime import rate_limits
+
     mission.start_mission()
     mission.fly_until(10.0)
     k = mission.keys
     enc = msgspec.msgpack.encode
+    # paced within the router's per-key rate limit (smc.runtime.rate_limits: a faster
+    # peer is cut at the router, tests/test_rate_limits.py), so every forged message
+    # reaches the services and each must be turned away at their gates
+    gap = 2.0 / (SPEED * rate_limits.HEADROOM / mission.scenario.mission.replan_period)
     with zenoh.open(zenoh.Config.from_json5(
             (mission.launch.client_config).read_text())) as peer:
         t0, sent = time.time(), 0
@@ -170,8 +176,8 @@ def test_the_gates_and_the_fence_hold_against_a_plain_zenoh_peer(mission):
                     "issued": issued, "t": ts, "x": [100.0 + far * i / 50 for i in range(51)],
                     "y": [100.0] * 51, "heading": [0.0] * 51, "speed": [10.0] * 51,
                     "turn_rate": [0.0] * 51, "z": 75.0}))
+                time.sleep(gap)
             sent += 1
-            time.sleep(0.01)
     assert sent >= 20
     mission.fly_until(60.0)
     mission.close()
