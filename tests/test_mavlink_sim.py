@@ -37,7 +37,7 @@ heading = 0.5
 """
 START = (20.0, 30.0)  # mission frame, ft
 OFFBOARD, AUTO, LOITER = 6, 4, 3
-POSITION_ONLY = 0b0000_1101_1111_1000  # ignore velocity, acceleration, yaw rate
+POSITION_ONLY = 0b1001_1111_1000  # position and yaw: velocity, acceleration, yaw rate ignored
 
 
 def free_udp_port() -> int:
@@ -331,5 +331,45 @@ def test_a_fixed_wing_launches_circles_and_lands_without_stalling(tmp_path):
         assert gcs.ack(mavlink.MAV_CMD_NAV_LAND) == mavlink.MAV_RESULT_ACCEPTED
         until("landed", lambda: gcs.latest("EXTENDED_SYS_STATE").landed_state ==
               mavlink.MAV_LANDED_STATE_ON_GROUND, 20.0)
+        until("disarmed", lambda: not gcs.latest("HEARTBEAT").base_mode &
+              mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 5.0)
+
+
+def test_takeoff_to_the_commanded_altitude_then_return_home_land_and_disarm(tmp_path):
+    port = free_udp_port()
+    with simulator(tmp_path, port):
+        gcs = Gcs(port)
+        gcs.mav.param_set_send(1, 1, b"RTL_RETURN_ALT", 5.0, mavlink.MAV_PARAM_TYPE_REAL32)
+        assert gcs.ack(mavlink.MAV_CMD_NAV_TAKEOFF) == \
+            mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # disarmed
+        assert gcs.ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+        home = gcs.latest("GLOBAL_POSITION_INT")
+        amsl = (home.alt - home.relative_alt) / 1000 + 4.0  # 4 m above home
+        assert gcs.ack(mavlink.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 6, amsl) == \
+            mavlink.MAV_RESULT_ACCEPTED
+        until("Hold after the takeoff", lambda: gcs.mode() == (AUTO, LOITER), 20.0)
+        gcs.drain(2.0)
+        up = gcs.latest("LOCAL_POSITION_NED")
+        assert abs(up.z + 4.0) < 0.5 and math.hypot(up.x, up.y) < 0.5
+        gcs.stream(1.2, 20.0, 12.0, -5.0, -4.0)  # away, offboard
+        assert gcs.ack(mavlink.MAV_CMD_DO_SET_MODE, 1, OFFBOARD) == mavlink.MAV_RESULT_ACCEPTED
+        end = time.monotonic() + 20.0
+        while time.monotonic() < end:
+            gcs.stream(0.2, 20.0, 12.0, -5.0, -4.0)
+            p = gcs.c.messages["LOCAL_POSITION_NED"]
+            if math.hypot(p.x - 12.0, p.y + 5.0) < 0.5:
+                break
+        else:
+            raise AssertionError("never got there")
+        assert gcs.ack(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH) == mavlink.MAV_RESULT_ACCEPTED
+        assert gcs.mode() == (AUTO, 5)
+        highest = 0.0
+        end = time.monotonic() + 40.0
+        while time.monotonic() < end and gcs.latest("EXTENDED_SYS_STATE").landed_state != \
+                mavlink.MAV_LANDED_STATE_ON_GROUND:
+            highest = min(highest, gcs.c.messages["LOCAL_POSITION_NED"].z)
+        down = gcs.latest("LOCAL_POSITION_NED")
+        assert math.hypot(down.x, down.y) < 1.0 and abs(down.z) < 0.5  # home
+        assert -5.5 < highest < -4.5  # by RTL_RETURN_ALT
         until("disarmed", lambda: not gcs.latest("HEARTBEAT").base_mode &
               mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 5.0)
