@@ -216,19 +216,13 @@ class MissionSpec(_Spec):
             raise ValueError(f"seed: expected a whole number >= 0, got {self.seed}")
 
 
-Airframe = Literal["helicopter", "fixed-wing"]
-
-
 class VehicleSimSpec(_Spec):
     """The vehicle simulator's autopilot and disturbances (of higher fidelity than the
     planner's model). Lengths in the scenario's units (defaults given in feet, converted).
+    The airframe bounds what is flown (smc.autopilot): a helicopter (the paper's) hovers; a
+    fixed wing keeps its airspeed >= stall_speed and banks at most bank_max."""
 
-    The airframe bounds what is flown, whatever is commanded: a helicopter (the paper's Maxi
-    Joker) hovers, turns its ground track at most turn_rate_max and flies at most speed_max;
-    a fixed wing also keeps its airspeed at or above stall_speed and banks at most bank_max
-    (a turn's lateral acceleration g tan(bank_max))."""
-
-    airframe: Airframe = "helicopter"
+    airframe: Literal["helicopter", "fixed-wing"] = "helicopter"
     stall_speed: float = 5.0  # fixed wing: least airspeed [length/s]
     bank_max: float = 30.0  # fixed wing: bank limit [degrees]
     gravity: float = 9.80665 / 0.3048  # g [length/s^2] (in feet), for the bank limit
