@@ -41,8 +41,9 @@ class Streams:
 
     def due(self, t: float) -> list[str]:
         out = [name for name, when in self.next.items() if when <= t]
-        for name in out:  # on the grid, but never a burst to catch up
-            self.next[name] = max(self.next[name] + self.interval[name], t)
+        for name in out:  # the next slot of its grid after t: late, it skips, never bursts
+            when, every = self.next[name], self.interval[name]
+            self.next[name] = when + every * (math.floor((t - when) / every) + 1)
         return out
 
     def first(self) -> float:
