@@ -211,6 +211,13 @@ def test_setpoint_loss_leaves_offboard_for_hold_after_COM_OF_LOSS_T(tmp_path):
         v = until("PARAM_VALUE", lambda: gcs.c.recv_match(type="PARAM_VALUE", blocking=True,
                                                            timeout=0.2), 3.0)
         assert v.param_id == "COM_OF_LOSS_T" and v.param_value == pytest.approx(0.6)
+        gcs.mav.param_request_list_send(1, 1)
+        listed = {}
+        while len(listed) < v.param_count:
+            m = until("the list", lambda: gcs.c.recv_match(type="PARAM_VALUE", blocking=True,
+                                                           timeout=0.2), 3.0)
+            listed[m.param_index] = m.param_id
+        assert "COM_OF_LOSS_T" in listed.values() and "COM_OBL_RC_ACT" in listed.values()
         # heartbeats at 20 Hz, to see the mode change when it comes
         assert gcs.ack(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_HEARTBEAT,
                        50_000) == mavlink.MAV_RESULT_ACCEPTED
