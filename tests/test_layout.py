@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from smc.runtime import roles
-from smc_services import registry
+from smc_services import service_class
 
 ROOT = Path(__file__).resolve().parents[1]
 SOURCES = sorted((ROOT / "shared").rglob("*.py")) + sorted((ROOT / "services").rglob("*.py"))
@@ -32,13 +32,13 @@ def test_nothing_reaches_zenoh_through_the_adapter():
 
 
 def test_every_service_role_has_its_class_and_entry_point():
-    services = registry()
-    assert list(services) == list(roles.SERVICES)
     for name in roles.SERVICES:
         role = roles.role(name)
-        assert services[name].role == name
+        assert service_class(name).role == name
         entry = importlib.import_module(f"{role.module}.__main__")
         assert callable(entry.main)
+    with pytest.raises(ValueError, match="no service"):
+        service_class("station")
 
 
 def test_process_names_and_build_order():
@@ -50,15 +50,23 @@ def test_process_names_and_build_order():
     assert roles.processes(1)[0] == ("station", 0)
     with pytest.raises(ValueError, match="expected one of"):
         roles.role("autopilot")
+    # flown through MAVLink: a bridge to each autopilot in the simulator's place
+    assert roles.services(1, "mavlink") == [("recorder", 0), ("fusion", 0), ("coordinator", 0),
+                                            ("autopilot-bridge", 0), ("atr-sensor", 0)]
+    assert roles.flier("mavlink") == "autopilot-bridge" and roles.flies("vehicle-sim")
+    with pytest.raises(ValueError, match="autopilot"):
+        roles.services(1, "carrier-pigeon")
 
 
 def test_each_key_has_one_writer():
     from smc.runtime.bus import Keys
 
     keys, owners = Keys("m"), {}
-    for name, ident in roles.processes(3):
-        for key in roles.role(name).publishes(keys, ident):
-            assert key not in owners, f"{key}: {owners.get(key)} and {name}-{ident}"
-            owners[key] = f"{name}-{ident}"
-    assert owners[keys.command()] == "coordinator-0"
-    assert owners[keys.state(2)] == "vehicle-sim-2"
+    for autopilot in roles.AUTOPILOTS:
+        owners = {}
+        for name, ident in roles.processes(3, autopilot):
+            for key in roles.role(name).publishes(keys, ident):
+                assert key not in owners, f"{key}: {owners.get(key)} and {name}-{ident}"
+                owners[key] = f"{name}-{ident}"
+        assert owners[keys.command()] == "coordinator-0"
+        assert owners[keys.state(2)] == f"{roles.flier(autopilot)}-2"

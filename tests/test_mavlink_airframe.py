@@ -1,5 +1,5 @@
 """The airframe's own limits ([vehicle_sim] airframe), which the vehicle simulator and the
-MAVLink simulator fly alike (smc_services.vehicle_sim.autopilot): whatever the commands, the
+MAVLink simulator fly alike (smc.autopilot): whatever the commands, the
 flown turn rate stays within turn_rate_max (and a fixed wing's bank limit), and a fixed wing's
 airspeed at or above its stall speed. Before the limit held on the achieved acceleration too,
 bimodal's vehicles reported turn rates of 0.76 rad/s against the limit of 0.6."""

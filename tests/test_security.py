@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from smc.launch import security
+from smc.launch import denials, security
 from smc.launch.launcher import Proc, free_port, wait_port
 from smc.messages import Codec, TrajectoryCommand, TruePose, VehicleState
 from smc.runtime import zenoh_bus as zb
@@ -222,7 +222,7 @@ def test_the_router_logs_and_counts_what_it_denies(tmp_path):
             fusion.put(keys.targets(), b"x")  # its own: allowed
         time.sleep(0.5)
         zid = str(impostor.zid())  # its puts: denied, but Zenoh writes no line for them
-    assert security.denials(log) == {
+    assert denials.denials(log) == {
         "fusion: Put (ingress) on smc/sec/vehicle/1/state": 25,
         "fusion: Put (ingress) on smc/sec/vehicle/0/command": 25,
         f"{zid}: session (a user and certificate of no service)": 1,
@@ -357,7 +357,7 @@ def test_smc_run_secure_flies_and_keeps_its_secrets(tmp_path):
             p.wait()
     assert p.returncode == 0, stderr[-3000:]
     # the refused connection is in the router's log, and the run's summary says so
-    refused = security.denials(out / "logs" / "router.log")
+    refused = denials.denials(out / "logs" / "router.log")
     assert refused and all(k.startswith("tls: ") for k in refused), refused
     assert f"smc: warning: the router denied {sum(refused.values())} attempt(s): " in stderr
     with open(out / "trajectory.csv") as f:
@@ -383,7 +383,7 @@ def test_smc_run_secure_flies_and_keeps_its_secrets(tmp_path):
         assert (f.stat().st_mode & 0o077) == 0, f  # the log and the record: ours alone
     router_log = out / "logs" / "router.log"
     # nothing of the mission's own services was denied
-    assert all(k.startswith("tls: ") for k in security.denials(router_log))
+    assert all(k.startswith("tls: ") for k in denials.denials(router_log))
     assert router_log.stat().st_size < 20_000  # Zenoh's TRACE decisions did not reach it
     left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
     assert not left.stdout.split()

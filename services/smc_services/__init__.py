@@ -1,18 +1,24 @@
-"""The smc-search services, one package each: vehicle_sim, atr_sensor, fusion, coordinator,
-recorder. Each is runnable alone (`smc service NAME ...`, `python -m smc_services.NAME` or
+"""The smc-search services, one package each: vehicle_sim (or autopilot_bridge, to a real
+autopilot over MAVLink), atr_sensor, fusion, coordinator, recorder; and mavlink_sim, no
+service of the bus but a simulated PX4 for the bridge to fly. Each is runnable alone (`smc service NAME ...`, `python -m smc_services.NAME` or
 its own console entry point); smc.runtime.roles lists them."""
 
 from __future__ import annotations
 
 
-def registry() -> dict:
-    """Role name -> Service class, for every service role of smc.runtime.roles."""
-    from smc.runtime import roles
-    from smc_services.atr_sensor import AtrSensor
-    from smc_services.coordinator import Coordinator
-    from smc_services.fusion import Fusion
-    from smc_services.recorder import Recorder
-    from smc_services.vehicle_sim import VehicleSim
+def service_class(name: str) -> type:
+    """The Service class of a service role of smc.runtime.roles, its module imported only
+    now (a mission imports what it runs: the bridge's pymavlink is not the simulator's)."""
+    import importlib
 
-    classes = {cls.role: cls for cls in (VehicleSim, AtrSensor, Fusion, Coordinator, Recorder)}
-    return {name: classes[name] for name in roles.SERVICES}  # in the table's order
+    from smc.runtime import roles
+    from smc.runtime.service import Service
+
+    module = roles.role(name).module
+    if module is None:
+        raise ValueError(f"role {name!r} is no service")
+    found = [v for v in vars(importlib.import_module(module)).values()
+             if isinstance(v, type) and issubclass(v, Service) and v.role == name]
+    if len(found) != 1:
+        raise LookupError(f"{module}: expected one Service with role {name!r}")
+    return found[0]

@@ -2,7 +2,8 @@
 
     subscribes  smc/<m>/vehicle/*/state          VehicleState (feedback, sec. III.B)
                 smc/<m>/fusion/targets           TargetBeliefs (the adapted prior, later)
-                liveliness smc/<m>/alive/vehicle-sim/*   joins and leaves
+                liveliness smc/<m>/alive/vehicle-sim/*   joins and leaves (or
+                           smc/<m>/alive/autopilot-bridge/*: a real autopilot's vehicle)
     publishes   smc/<m>/vehicle/<id>/command     TrajectoryCommand (eq. 33), every replan
                 smc/<m>/coordinator/status       MissionStatus: phi, live vehicles, layers,
                                                  messages turned away
@@ -40,7 +41,7 @@ from smc.adapted_prior import adapted, gaussian_coefficients
 from smc.coverage import MAX_SAMPLE_GAP, CoverageState
 from smc.messages import MissionStatus, TargetBeliefs, TrajectoryCommand, VehicleState
 from smc.mission import make_planner
-from smc.runtime import checkpoint
+from smc.runtime import checkpoint, roles
 from smc.runtime.bus import key_id
 from smc.runtime.service import Context, Service
 from smc.vehicles import TeamState
@@ -79,7 +80,9 @@ class Coordinator(Service):
         ctx.bus.subscribe(k.state(), VehicleState, self.gated(ctx.gates.state, self.on_state))
         ctx.bus.subscribe(k.targets(), TargetBeliefs,
                           self.gated(ctx.gates.beliefs, self.on_beliefs))
-        ctx.bus.watch_alive(k.alive("vehicle-sim"), self.on_alive)
+        for role in roles.ROLES:  # what flies each vehicle: its simulator, or its bridge
+            if role.autopilot is not None:
+                ctx.bus.watch_alive(k.alive(role.name), self.on_alive)
 
     def start(self) -> None:
         self._restore()

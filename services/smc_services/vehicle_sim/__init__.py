@@ -27,10 +27,10 @@ from collections import deque
 
 import numpy as np
 
+from smc import autopilot as ap
 from smc.messages import TrajectoryCommand, TruePose, VehicleState
 from smc.runtime import checkpoint
 from smc.runtime.service import Context, Service
-from smc_services.vehicle_sim import autopilot as ap
 
 CHECKPOINT_PERIOD = 1.0  # s of mission time between checkpoints (with a state folder)
 

@@ -212,9 +212,9 @@ def _cmd_scenarios(args) -> int:
 
 def _cmd_service(args) -> int:
     from smc.launch import node
-    from smc_services import registry
+    from smc_services import service_class
 
-    return node.run(registry()[args.name], args)
+    return node.run(service_class(args.name), args)
 
 
 def _choices(text: str, allowed, what: str) -> list[str]:

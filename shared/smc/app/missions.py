@@ -143,8 +143,8 @@ def _say_rejections(summary: dict) -> None:
 
 
 def _say_denials(router_log: Path) -> None:
-    """What the secure profile's router refused (its log, smc.launch.security), one line."""
-    from smc.launch.security import denials
+    """What the secure profile's router refused (its log, smc.launch.denials), one line."""
+    from smc.launch.denials import denials
 
     found = denials(router_log)
     if found:

@@ -6,7 +6,7 @@ a mission time (`Fault`), so a mission with faults is a pure function of its see
 fault schedule: a failing one is a bug report anyone can replay.
 
 A restart is what smc/launch/node.py does for a late joiner: a new bus and clock, the
-service class from the registry (subscriptions, then the liveliness token), the mission's
+service's class (`smc_services.service_class`: subscriptions, then the liveliness token), the mission's
 run given to its checkpoints, and start() at once, since mission time 0 has passed; the
 service restores its checkpoint there. Checkpoints live in `SimulatedMission.checkpoints`,
 a dict of bytes by process name that the mission owns, so one survives its node's kill;
@@ -27,7 +27,7 @@ from smc.runtime.bus import Keys
 from smc.runtime.checkpoint import Checkpoints
 from smc.runtime.inproc import InProcBus, SimClock, Simulation
 from smc.runtime.service import Context, Service
-from smc_services import registry
+from smc_services import service_class
 from smc_services.recorder import MemorySink
 
 RUN = 0.0  # the mission's run in its checkpoints: the start on the simulated clock
@@ -83,7 +83,7 @@ class SimulatedMission:
             state.run = self.run
         ctx = Context(bus, clock, self.keys, self.mission, ident=ident, options=options,
                       log=log, state=state)
-        svc = registry()[role](ctx)
+        svc = service_class(role)(ctx)
         bus.declare_alive(self.keys.alive(role, ident))
         self.options[(role, ident)] = options
         node = self.nodes[(role, ident)] = Node(svc, bus, clock, state)

@@ -13,176 +13,28 @@ restarted recorder writes DIR/mission.1.mcap, ...); `run` (smc run) writes none.
 
 from __future__ import annotations
 
-import os
-import signal
-import socket
 import subprocess
-import sys
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from smc import scenario as scenarios
+from smc.launch.processes import (  # noqa: F401 (tests use them from here)
+    STOP_TIMEOUT,
+    Launch,
+    LaunchError,
+    Proc,
+    free_port,
+    wait_port,
+)
 from smc.launch.station import ZenohStation
 from smc.launch.watch import Watch
 from smc.messages import MissionStatus
-from smc.runtime import rate_limits, roles
+from smc.runtime import rate_limits
 from smc.runtime import zenoh_bus as zb
 from smc.runtime.bus import Keys
-from smc.runtime.roles import process_name
 
-STOP_TIMEOUT = 10.0  # s for a service to exit after SIGTERM before SIGKILL
 READY_TIMEOUT = 90.0  # s for every service to come alive
-
-
-class LaunchError(RuntimeError):
-    """A mission that could not run; the message says which service and where its log is."""
-
-
-@dataclass
-class Proc:
-    name: str  # e.g. "vehicle-sim-1"
-    role: str
-    ident: int
-    popen: subprocess.Popen
-    log: Path
-    expected_exit: bool = False
-    argv: list[str] = field(default_factory=list)  # what it was started with (a restart too)
-    restarts: int = 0
-
-
-@dataclass
-class Launch:
-    out: Path
-    scenario_path: Path
-    mission: str
-    n_vehicles: int
-    speed: float
-    duration: float
-    python: str = sys.executable
-    env: dict = field(default_factory=lambda: dict(os.environ))
-    router_config: Path | None = None
-    client_config: Path | None = None  # the station's; every service's unless secure
-    client_configs: dict[str, Path] = field(default_factory=dict)  # secure: one per process
-    procs: dict[str, Proc] = field(default_factory=dict)
-    checkpoints: bool = True  # services checkpoint into state_dir (for restarts)
-    warnings: list = field(default_factory=list)  # what the watch said during the run
-
-    @property
-    def log_dir(self) -> Path:
-        return self.out / "logs"
-
-    @property
-    def mcap(self) -> Path:
-        return self.out / "mission.mcap"
-
-    @property
-    def state_dir(self) -> Path:
-        """Where the services keep their checkpoints (smc/checkpoint.py)."""
-        return self.out / "state"
-
-    def expected(self) -> list[tuple[str, int]]:
-        return roles.services(self.n_vehicles)
-
-    # -- processes ---------------------------------------------------------------------------
-    def spawn(self, name: str, argv: list[str], role: str = "", ident: int = 0,
-              restarts: int = 0) -> Proc:
-        """Start a process, its output into logs/NAME.log (the folder 0700, the log 0600:
-        a log names keys, hosts and the mission)."""
-        self.log_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
-        os.chmod(self.log_dir, 0o700)
-        log = self.log_dir / f"{name}.log"
-        flags = os.O_WRONLY | os.O_CREAT | (os.O_APPEND if restarts else os.O_TRUNC)
-        with os.fdopen(os.open(log, flags, 0o600), "ab" if restarts else "wb") as f:
-            os.fchmod(f.fileno(), 0o600)  # a restart appends to its log
-            if restarts:
-                f.write(f"--- restart {restarts} of {name} ---\n".encode())
-                f.flush()
-            popen = subprocess.Popen([self.python, *argv], stdout=f, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, env=self.env,
-                                     start_new_session=True)  # Ctrl-C reaches us only
-        proc = self.procs[name] = Proc(name, role or name, ident, popen, log, argv=list(argv),
-                                       restarts=restarts)
-        return proc
-
-    def spawn_service(self, role: str, ident: int) -> Proc:
-        name = process_name(role, ident)
-        argv = ["-m", roles.role(role).module, "--scenario", str(self.scenario_path),
-                "--zenoh", str(self.client_config_for(name)), "--id", str(ident),
-                "--mission", self.mission]
-        if self.checkpoints:
-            argv += ["--state", str(self.state_dir)]
-        if role == "recorder":  # a restart (respawn) adds a segment to this log
-            argv += ["--log", str(self.mcap)]
-        return self.spawn(name, argv, role, ident)
-
-    def respawn(self, name: str) -> Proc:
-        """Start a process that has exited (killed, crashed) again, with the same role, id,
-        config and options; its log goes on in the same file."""
-        old = self.procs.get(name)
-        if old is None:
-            raise LaunchError(f"no process {name!r} in this mission to restart")
-        if old.popen.poll() is None:
-            raise LaunchError(f"{name} is still running (pid {old.popen.pid}): kill or stop "
-                              "it before restarting it")
-        return self.spawn(name, old.argv, old.role, old.ident, restarts=old.restarts + 1)
-
-    def client_config_for(self, name: str) -> Path:
-        """The Zenoh config a process opens its session with: in a secure mission its own
-        (its own user and password), else the shared one."""
-        if not self.client_configs:
-            return self.client_config
-        if name not in self.client_configs:
-            raise LaunchError(f"no Zenoh credentials for {name!r} in this secure mission")
-        return self.client_configs[name]
-
-    def dead(self) -> list[Proc]:
-        return [p for p in self.procs.values()
-                if p.popen.poll() is not None and not p.expected_exit]
-
-    def stop(self, names: list[str]) -> None:
-        """SIGTERM, then SIGKILL whoever is still there after STOP_TIMEOUT."""
-        procs = [self.procs[n] for n in names if n in self.procs]
-        for p in procs:
-            p.expected_exit = True
-            if p.popen.poll() is None:
-                p.popen.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + STOP_TIMEOUT
-        for p in procs:
-            try:
-                p.popen.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.popen.send_signal(signal.SIGUSR1)  # its stacks into its log, then
-                time.sleep(0.2)
-                p.popen.kill()
-                p.popen.wait()
-
-    def stop_all(self) -> None:
-        order = [n for n, p in self.procs.items()
-                 if p.role in roles.BY_NAME and roles.role(p.role).per_vehicle]
-        order += [n for n in ("coordinator", "fusion") if n in self.procs]
-        self.stop(order)
-        self.stop(["recorder"])  # last, so it records everything the others said
-        self.stop(["router"])
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_port(port: int, proc: Proc, timeout: float = 15.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if proc.popen.poll() is not None:
-            raise LaunchError(f"the Zenoh router exited at start; see {proc.log}")
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise LaunchError(f"the Zenoh router did not listen on port {port} within {timeout} s")
 
 
 class ProcessMission:

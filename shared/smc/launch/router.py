@@ -1,6 +1,6 @@
 """A Zenoh router as a plain Python process (no zenohd binary exists for these machines):
 `python -m smc.launch.router --config ROUTER.json5` or `--listen tcp/127.0.0.1:7447`.
-With access control in its config, what it denies is in its log (security.denials)."""
+With access control in its config, what it denies is in its log (smc.launch.denials)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import signal
 import sys
 import threading
 
-from smc.launch import security
+from smc.launch import denials
 from smc.runtime import zenoh_bus as zb
 
 
@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    with security.denials_logged(bool(zb.setting(cfg, "access_control/enabled"))) as zlog:
+    with denials.denials_logged(bool(zb.setting(cfg, "access_control/enabled"))) as zlog:
         try:
             session = zb.open_session(cfg, log=zlog)
         except Exception as e:

@@ -8,7 +8,8 @@ when it begins (again if it comes back after clearing), all kept for the run's s
 Warnings (mission time, in replan periods P of the scenario):
     coordinator silent  no MissionStatus for SILENT P
     replans behind      fewer than WARN of the replans due over the last WINDOW P
-    vehicle lost        vehicle-sim i's token gone, or i left the coordinator's live set
+    vehicle lost        the token of what flies vehicle i gone (vehicle-sim i, or its
+                        autopilot-bridge), or i left the coordinator's live set
     service down        any other service's token gone
     start refused       a service turned the MissionStart away
     flood               a service turning away or dropping FLOOD_RATE messages per second
@@ -46,8 +47,10 @@ class Watch:
     """Feeds on the station's bus; `check(t, status, alive)` from the launcher's thread
     returns the warnings that began since the last call (and keeps every one in `said`)."""
 
-    def __init__(self, bus: Bus, keys: Keys, n_vehicles: int, replan_period: float):
+    def __init__(self, bus: Bus, keys: Keys, n_vehicles: int, replan_period: float,
+                 autopilot: str = "sim"):
         self.keys, self.n, self.period = keys, n_vehicles, replan_period
+        self.autopilot = autopilot
         self.said: list[Warning] = []
         self._active: set[tuple[str, str]] = set()
         self._health: dict[str, list[Health]] = {}  # process -> its last two reports
@@ -100,17 +103,17 @@ class Watch:
 
     def _tokens(self, t: float, status: list[MissionStatus], alive: set[str]):
         live = set(status[-1].live) if status else None
-        for role, ident in roles.services(self.n):
+        for role, ident in roles.services(self.n, self.autopilot):
             name = roles.process_name(role, ident)
             if self.keys.alive(role, ident) in alive:
                 continue
-            if role == "vehicle-sim":
+            if roles.flies(role):
                 yield Warning("vehicle lost", f"vehicle {ident}", t, f"{name} is gone")
             else:
                 yield Warning("service down", name, t, f"{name} is gone")
         if live is not None and t > SILENT * self.period:
             for i in range(self.n):
-                if i not in live and self.keys.alive("vehicle-sim", i) in alive:
+                if i not in live and self.keys.alive(roles.flier(self.autopilot), i) in alive:
                     yield Warning("vehicle lost", f"vehicle {i}", t,
                                   f"the coordinator has no fresh state of vehicle {i}")
 

@@ -20,6 +20,12 @@ class Role:
     per_vehicle: bool  # one process per vehicle id, named "<role>-<id>"
     module: str | None  # `python -m` entry point of its service; None: not a service
     publishes: Callable[[Keys, int], list[str]]  # the keys it (alone) may put on
+    # a role that flies the vehicle, in missions flown that way only: "sim" (the vehicle
+    # simulator) or "mavlink" (a bridge to an autopilot); None: in every mission
+    autopilot: str | None = None
+
+
+AUTOPILOTS = ("sim", "mavlink")  # how a mission's vehicles are flown
 
 
 ROLES: tuple[Role, ...] = (
@@ -32,7 +38,9 @@ ROLES: tuple[Role, ...] = (
     Role("coordinator", False, "smc_services.coordinator",
          lambda k, i: [k.command(), k.status(), k.health("coordinator", i)]),
     Role("vehicle-sim", True, "smc_services.vehicle_sim",
-         lambda k, i: [k.state(i), k.truth(i), k.health("vehicle-sim", i)]),
+         lambda k, i: [k.state(i), k.truth(i), k.health("vehicle-sim", i)], "sim"),
+    Role("autopilot-bridge", True, "smc_services.autopilot_bridge",
+         lambda k, i: [k.state(i), k.health("autopilot-bridge", i)], "mavlink"),
     Role("atr-sensor", True, "smc_services.atr_sensor",
          lambda k, i: [k.look(i), k.health("atr-sensor", i)]),
 )
@@ -53,15 +61,28 @@ def process_name(name: str, ident: int = 0) -> str:
     return f"{name}-{ident}" if role(name).per_vehicle else name
 
 
-def services(n_vehicles: int) -> list[tuple[str, int]]:
-    """(role, id) of every service process of a mission, in the order they are built:
-    the ground services, then each vehicle's services in turn."""
-    ground = [(r.name, 0) for r in ROLES if r.module is not None and not r.per_vehicle]
-    return ground + [(r.name, i) for i in range(n_vehicles) for r in ROLES
-                     if r.module is not None and r.per_vehicle]
+def services(n_vehicles: int, autopilot: str = "sim") -> list[tuple[str, int]]:
+    """(role, id) of every service process of a mission whose vehicles are flown by
+    `autopilot` (AUTOPILOTS), in the order they are built: the ground services, then each
+    vehicle's services in turn."""
+    if autopilot not in AUTOPILOTS:
+        raise ValueError(f"autopilot {autopilot!r}: expected one of {', '.join(AUTOPILOTS)}")
+    mine = [r for r in ROLES if r.module is not None and r.autopilot in (None, autopilot)]
+    ground = [(r.name, 0) for r in mine if not r.per_vehicle]
+    return ground + [(r.name, i) for i in range(n_vehicles) for r in mine if r.per_vehicle]
 
 
-def processes(n_vehicles: int) -> list[tuple[str, int]]:
+def processes(n_vehicles: int, autopilot: str = "sim") -> list[tuple[str, int]]:
     """(role, id) of every process that connects to the mission's router: the station and
     every service."""
-    return [(r.name, 0) for r in ROLES if r.module is None] + services(n_vehicles)
+    return [(r.name, 0) for r in ROLES if r.module is None] + services(n_vehicles, autopilot)
+
+
+def flies(name: str) -> bool:
+    """Does the role fly the vehicle (its loss is the vehicle's)?"""
+    return role(name).autopilot is not None
+
+
+def flier(autopilot: str = "sim") -> str:
+    """The role that flies each vehicle of a mission flown by `autopilot`."""
+    return next(r.name for r in ROLES if r.autopilot == autopilot)
