@@ -151,7 +151,7 @@ def test_a_tracking_setpoint_is_the_command_in_the_autopilots_ned(rig):
     station.publish(keys.command(1), cmd)
     run(3.0)
     args = link.setpoints()[-1]
-    t_boot, ts, tc, frame, mask, n, e, d, vn, ve, vd = args[:11]
+    t_boot, ts, tc, frame, mask, n, e, d, vn, ve, vd, an, ae = args[:13]
     yaw, yaw_rate = args[14:16]
     assert frame == mavlink.MAV_FRAME_LOCAL_NED and mask == sp.TRACK_MASK
     # independently: the sample at now, mission ft -> ENU about ORIGIN (rotated 20 deg)
@@ -168,6 +168,28 @@ def test_a_tracking_setpoint_is_the_command_in_the_autopilots_ned(rig):
     assert np.allclose((ve, vn), (8.0 * 0.3048 * math.cos(course),
                                   8.0 * 0.3048 * math.sin(course)), atol=1e-6)
     assert yaw == pytest.approx(math.pi / 2 - course) and yaw_rate == 0.0
+    assert (an, ae) == (0.0, 0.0)  # a straight line at constant speed: no feed-forward
+
+
+def test_the_feed_forward_acceleration_is_the_turns_centripetal_one(rig):
+    sim, b, link, run, _, station, keys = rig
+    telemetry(link, armed=True, custom=PX4_OFFBOARD)
+    run(2.0)
+    t = np.linspace(2.0, 7.0, 51)
+    w, v, r0 = 0.2, 8.0, 40.0  # a left turn of radius v / w, at constant speed
+    h = 0.5 + w * (t - 2.0)
+    station.publish(keys.command(1), TrajectoryCommand(
+        vehicle=1, seq=2, issued=2.0, t=t.tolist(), x=(100 + r0 * np.sin(h)).tolist(),
+        y=(100 - r0 * np.cos(h)).tolist(), heading=h.tolist(), speed=[v] * 51,
+        turn_rate=[w] * 51, z=75.0))
+    run(4.0)
+    args = link.setpoints()[-1]
+    an, ae = args[11:13]
+    assert args[4] == sp.TRACK_MASK
+    # v w toward the centre of the turn, left of the heading, rotated 20 deg, in m/s^2
+    hdg = np.interp(sim.t, t, h) + math.radians(20.0)
+    want = 0.3048 * v * w * np.array([math.cos(hdg + math.pi / 2), math.sin(hdg + math.pi / 2)])
+    assert np.allclose((ae, an), want, atol=1e-6)
 
 
 def test_a_stale_command_becomes_a_hold_inside_the_fence_and_the_end_returns_home(rig):
@@ -217,3 +239,35 @@ def test_states_are_the_autopilots_estimate_in_the_mission_frame(rig):
     assert np.allclose((s.x, s.y, s.z), want, atol=1e-3)
     assert s.heading == pytest.approx(math.pi / 2 - 0.4 - r) and s.mode == "loiter"
     assert s.turn_rate == pytest.approx(-0.1)
+
+
+@pytest.mark.parametrize("url, device", [
+    ("udpin://0.0.0.0:14540", ("udpin:0.0.0.0:14540", None)),
+    ("udpout:127.0.0.1:14550", ("udpout:127.0.0.1:14550", None)),
+    ("tcp://10.0.0.2:5760", ("tcp:10.0.0.2:5760", None)),
+    ("serial:///dev/ttyUSB0:57600", ("/dev/ttyUSB0", 57600)),
+])
+def test_links_as_mavsdk_and_pymavlink_spell_them(url, device):
+    from smc_services.autopilot_bridge.link import pymavlink_device
+
+    assert pymavlink_device(url) == device
+
+
+@pytest.mark.parametrize("url, words", [
+    ("http://x:1", "expected one of"), ("udpin://x", "HOST:PORT"),
+    ("udpin://0.0.0.0:99999", "HOST:PORT"), ("serial://ttyUSB0", "serial:///dev/NAME:BAUD"),
+    ("serial:///dev/nonexistent-smc:57600", "cannot open it"),
+])
+def test_a_bad_link_is_one_line_naming_it(url, words):
+    import socket
+
+    from smc_services.autopilot_bridge.link import Link
+
+    with pytest.raises(ValueError, match=words) as e:
+        Link(url)
+    assert "\n" not in str(e.value) and url in str(e.value)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        busy = f"udpin://127.0.0.1:{taken.getsockname()[1]}"
+        with pytest.raises(ValueError, match="cannot open it"):
+            Link(busy)

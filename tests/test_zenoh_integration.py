@@ -148,9 +148,8 @@ def test_the_gates_and_the_fence_hold_against_a_plain_zenoh_peer(mission):
     import zenoh
 
     from smc.mission import Mission
-    from smc.runtime import zenoh_bus as zb
-
     from smc.runtime import rate_limits
+    from smc.runtime import zenoh_bus as zb
 
     mission.start_mission()
     mission.fly_until(10.0)

@@ -5,9 +5,9 @@ MAVLink 2 (pymavlink), in place of the vehicle simulator (paper sec. III).
     publishes   smc/<m>/vehicle/<id>/state       VehicleState from the autopilot's estimate,
                                                  [vehicle_sim] state_rate
     MAVLink out SET_POSITION_TARGET_LOCAL_NED    the command sampled now, [autopilot]
-                                                 setpoint_rate (position, velocity, yaw,
-                                                 yaw rate); COMMAND_LONG: set mode, arm,
-                                                 return to launch
+                                                 setpoint_rate (position; velocity and
+                                                 acceleration as feed-forward; yaw, yaw
+                                                 rate); COMMAND_LONG: set mode, arm, RTL
     MAVLink in  HEARTBEAT, LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT,
                 HOME_POSITION / GPS_GLOBAL_ORIGIN, GPS_RAW_INT, SYS_STATUS, COMMAND_ACK
     parameters  --mavlink URL (udpin://HOST:PORT, udpout://, tcp://, serial:///dev/X:BAUD);
@@ -77,14 +77,34 @@ class AutopilotBridge(Service):
         self._said_preflight = ""
         self._others: set[tuple[int, int]] = set()  # other autopilots heard (ignored)
         self._hold: tuple[float, float] | None = None
-        self._last_state_t = -math.inf
         ctx.bus.subscribe(ctx.keys.command(i), TrajectoryCommand,
                           self.gated(ctx.gates.command, self.on_command))
         self._state_key = ctx.keys.state(i)
+        if link is None:  # a real link: be ready only with an autopilot behind it
+            self.wait_for_autopilot(self.spec.connect_timeout)
 
     # -- interface -----------------------------------------------------------------------
     def start(self) -> None:
         self.ctx.clock.every(1.0 / self.spec.setpoint_rate, self.tick)
+        self.ctx.clock.every(1.0 / self.ctx.mission.scenario.vehicle_sim.state_rate,
+                             self._publish_state)
+
+    def wait_for_autopilot(self, timeout: float) -> bool:
+        """Before the go: listen until the autopilot has said who and where it is (a
+        heartbeat, its origin, a position), at most `timeout` wall seconds, so that the
+        bridge is ready (its liveliness token up) only with an autopilot behind it."""
+        deadline = self.wall() + timeout
+        while self.wall() < deadline:
+            for msg in self.link.poll():
+                self.on_mavlink(msg)
+            if self.heartbeat is not None and self.origin is not None and \
+                    self.position is not None:
+                return True
+            time.sleep(0.02)
+        self.ctx.log.warning("vehicle %d: no autopilot heard in %.0f s (%s); it will not "
+                             "arm until one is", self.ctx.ident, timeout,
+                             self.preflight(self.wall()))
+        return False
 
     def stop(self) -> None:
         self.link.close()
@@ -107,8 +127,6 @@ class AutopilotBridge(Service):
         self._advance(now)
         if self.phase in ("streaming", "engaged") and self.position is not None:
             self._send_setpoint(now)
-        if now - self._last_state_t >= 1.0 / self.ctx.mission.scenario.vehicle_sim.state_rate:
-            self._publish_state(now)
         self.report_health()
 
     # -- the sequence ----------------------------------------------------------------------
@@ -157,7 +175,7 @@ class AutopilotBridge(Service):
         self.link.mav.set_position_target_local_ned_send(
             int(self.wall() * 1e3) & 0xFFFFFFFF, *self.link.target,
             mavlink.MAV_FRAME_LOCAL_NED, s.type_mask, s.north, s.east, s.down, s.vn, s.ve,
-            s.vd, 0.0, 0.0, 0.0, s.yaw, s.yaw_rate)
+            s.vd, s.an, s.ae, 0.0, s.yaw, s.yaw_rate)
 
     def setpoint(self, now: float) -> sp.Setpoint:
         """The command sampled now while it is fresh; otherwise a hold inside the fence."""
@@ -165,8 +183,7 @@ class AutopilotBridge(Service):
             now - self.last_rx <= self.ctx.mission.scenario.vehicle_sim.command_timeout
         sample = sp.sample(self.cmd, now) if (fresh and self.cmd is not None) else None
         if sample is not None:
-            x, y, h, v, w = sample
-            return sp.track(self.frame, self.origin, x, y, self.cmd.z, h, v, w)
+            return sp.track(self.frame, self.origin, *sample[:2], self.cmd.z, *sample[2:])
         x, y, _, heading = self._mission_position()
         if self._hold is None:
             self._hold = self._inside(x, y)
@@ -267,10 +284,11 @@ class AutopilotBridge(Service):
         x, y, z = self.frame.from_ned(n, e, d, self.origin)
         return float(x), float(y), float(z), float(self.frame.heading_of(self.attitude[0]))
 
-    def _publish_state(self, now: float) -> None:
+    def _publish_state(self) -> None:
+        """The autopilot's latest estimate, at [vehicle_sim] state_rate."""
         if self.position is None or self.origin is None:
             return
-        self._last_state_t = now
+        now = self.ctx.clock.now()
         x, y, z, heading = self._mission_position()
         vn, ve, vd = self.position[3:]
         vx, vy, vz = self.frame.velocity_from_enu(ve, vn, -vd)

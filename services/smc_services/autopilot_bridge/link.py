@@ -39,8 +39,12 @@ class Link:
     def __init__(self, url: str, sysid: int = 245, compid: int = 191):
         device, baud = pymavlink_device(url)
         kw = {"baud": baud} if baud else {}
-        self.conn = mavutil.mavlink_connection(device, source_system=sysid,
-                                               source_component=compid, **kw)
+        try:
+            self.conn = mavutil.mavlink_connection(device, source_system=sysid,
+                                                   source_component=compid, **kw)
+        except OSError as e:  # a port in use, no such serial device, a host unknown
+            raise ValueError(f"--mavlink {url!r}: cannot open it: {e.strerror or e}") \
+                from None
         self.mav = self.conn.mav
         self.target = (1, 1)  # the autopilot's system and component, from its heartbeat
 

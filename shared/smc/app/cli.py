@@ -22,6 +22,7 @@ from smc import scenario as scenarios
 from smc.app import errors
 from smc.app.errors import UsageError
 from smc.runtime import roles
+from smc.runtime.roles import AUTOPILOTS
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -66,6 +67,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--secure", action="store_true",
                    help="TLS links, a user per service and access control on the router, "
                    "with certificates made for this run (in OUT/secure)")
+    r.add_argument("--autopilot", choices=AUTOPILOTS, default="sim",
+                   help="what flies the vehicles: the vehicle simulator (sim), or a "
+                   "simulated PX4 per vehicle flown by an autopilot-bridge over MAVLink")
     r.set_defaults(func=_lazy('run'))
 
     e = sub.add_parser("export", help="the CSV files and figures of an MCAP mission log")
@@ -83,11 +87,15 @@ def _parser() -> argparse.ArgumentParser:
     st.add_argument("--duration", type=_positive_float, help="mission time [s] (default T_f)")
     st.add_argument("--timeout", type=_positive_float, default=300.0,
                     help="wall seconds to wait for every service (default 300)")
+    st.add_argument("--autopilot", choices=AUTOPILOTS, default="sim",
+                    help="what flies the vehicles: vehicle-sim, or autopilot-bridge "
+                    "(real autopilots over MAVLink); start waits for those")
     st.set_defaults(func=_lazy('start'))
 
     sp = sub.add_parser("stop", help="deployed: end the running mission, as its end would")
     sp.add_argument("--zenoh", required=True, help="Zenoh client config (JSON5)")
-    sp.add_argument("--mission", required=True, help="mission name (key namespace)")
+    sp.add_argument("--mission", required=True, type=_mission,
+                    help="mission name (key namespace)")
     sp.add_argument("--timeout", type=_positive_float, default=30.0,
                     help="wall seconds for every service to end it (default 30)")
     sp.set_defaults(func=_cmd_stop)

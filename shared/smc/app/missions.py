@@ -161,7 +161,10 @@ def _tracking_text(summary: dict) -> str:
     import numpy as np
 
     e = np.concatenate([v[:, 1] for v in err.values()]) if err else np.array([])
-    return f"; tracking error median {np.median(e):.2f}, max {e.max():.2f}" if len(e) else ""
+    if not len(e):
+        return ""
+    return (f"; tracking error median {np.median(e):.2f}, p99 {np.percentile(e, 99):.2f}, "
+            f"max {e.max():.2f}")
 
 
 def run(args) -> int:
@@ -203,7 +206,7 @@ def run(args) -> int:
         launch = launcher.run(sc, out, vehicles=args.vehicles, speed=args.speed,
                               duration=duration, seed=args.seed, mission=mission_name,
                               progress=progress, stop_event=stop, strategy=args.strategy,
-                              secure=args.secure, warn=warn)
+                              secure=args.secure, warn=warn, autopilot=args.autopilot)
     except launcher.LaunchError as e:
         bar.close()
         print(f"smc: error: {e}", file=sys.stderr)
@@ -216,7 +219,8 @@ def run(args) -> int:
     phi = summary["phi"]
     phi_text = f"phi {phi[0]:.3g} -> {phi[-1]:.3g}" if len(phi) else "no metric"
     flown = min(duration, summary["flown"]) if interrupted else duration
-    print(f"{sc.name}: {n} vehicle(s) over Zenoh, {flown:g} s of mission"
+    how = " through MAVLink autopilots" if args.autopilot == "mavlink" else ""
+    print(f"{sc.name}: {n} vehicle(s) over Zenoh{how}, {flown:g} s of mission"
           f"{f' of {duration:g}, interrupted' if interrupted else ''} at x{args.speed:g} "
           f"in {wall:.1f} s wall; {phi_text}{_tracking_text(summary)}; "
           f"log {launch.mcap}; wrote {out}/")
@@ -258,7 +262,7 @@ def start(args) -> int:
     try:
         keys = station.keys
         station.ask_started()
-        want = {keys.alive(r, i) for r, i in roles.services(n)}
+        want = {keys.alive(r, i) for r, i in roles.services(n, args.autopilot)}
         deadline = time.monotonic() + args.timeout
         while station.missing(want):
             if stop.is_set() or time.monotonic() > deadline:

@@ -6,13 +6,13 @@ a mission time (`Fault`), so a mission with faults is a pure function of its see
 fault schedule: a failing one is a bug report anyone can replay.
 
 A restart is what smc/launch/node.py does for a late joiner: a new bus and clock, the
-service's class (`smc_services.service_class`: subscriptions, then the liveliness token), the mission's
-run given to its checkpoints, and start() at once, since mission time 0 has passed; the
-service restores its checkpoint there. Checkpoints live in `SimulatedMission.checkpoints`,
-a dict of bytes by process name that the mission owns, so one survives its node's kill;
-they go through the same encoding and checks as the files (smc/runtime/checkpoint.py). A
-restarted recorder writes on into the same `MemorySink`, as `smc export` reads the
-segments of an MCAP log in order as one log.
+service's class (`smc_services.service_class`: subscriptions, then the liveliness token),
+the mission's run given to its checkpoints, and start() at once, since mission time 0
+has passed; the service restores its checkpoint there. Checkpoints live in
+`SimulatedMission.checkpoints`, a dict of bytes by process name that the mission owns, so
+one survives its node's kill; they go through the same encoding and checks as the files
+(smc/runtime/checkpoint.py). A restarted recorder writes on into the same `MemorySink`, as
+`smc export` reads the segments of an MCAP log in order as one log.
 """
 
 from __future__ import annotations

@@ -18,6 +18,8 @@ import threading
 import time
 from pathlib import Path
 
+import msgspec
+
 from smc import scenario as scenarios
 from smc.launch.processes import (  # noqa: F401 (tests use them from here)
     STOP_TIMEOUT,
@@ -25,16 +27,31 @@ from smc.launch.processes import (  # noqa: F401 (tests use them from here)
     LaunchError,
     Proc,
     free_port,
+    free_udp_port,
     wait_port,
 )
 from smc.launch.station import ZenohStation
 from smc.launch.watch import Watch
 from smc.messages import MissionStatus
-from smc.runtime import rate_limits
+from smc.runtime import rate_limits, roles
 from smc.runtime import zenoh_bus as zb
 from smc.runtime.bus import Keys
 
 READY_TIMEOUT = 90.0  # s for every service to come alive
+# where a simulated autopilot's mission is placed when its scenario does not say: PX4
+# SITL's default home (Zurich), lat, lon (degrees), alt (m)
+SITL_HOME = (47.397742, 8.545594, 488.0)
+
+
+def on_the_earth(sc: scenarios.Scenario) -> scenarios.Scenario:
+    """The scenario with [region] origin, PX4 SITL's home if it has none (a simulated
+    autopilot flies on the earth; smc.frames)."""
+    if sc.region.origin is not None:
+        return sc
+    lat, lon, alt = SITL_HOME
+    rep = msgspec.structs.replace
+    return rep(sc, region=rep(sc.region, origin=scenarios.OriginSpec(lat=lat, lon=lon,
+                                                                       alt=alt)))
 
 
 class ProcessMission:
@@ -45,29 +62,40 @@ class ProcessMission:
     def __init__(self, sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None,
                  speed: float = 1.0, duration: float | None = None, seed: int | None = None,
                  mission: str = "default", env: dict | None = None,
-                 strategy: str | None = None, secure: bool = False, checkpoints: bool = True):
+                 strategy: str | None = None, secure: bool = False, checkpoints: bool = True,
+                 autopilot: str = "sim"):
         out.mkdir(parents=True, exist_ok=True)
         eff = scenarios.effective(sc, vehicles=vehicles, seed=seed, strategy=strategy)
+        if autopilot == "mavlink":
+            eff = on_the_earth(eff)
         scenario_path = out / "scenario.toml"
         scenario_path.write_bytes(scenarios.dumps(eff))
         self.scenario = eff
         self.launch = Launch(out, scenario_path, mission, eff.vehicles.count, speed,
                              duration if duration is not None else eff.mission.duration,
-                             checkpoints=checkpoints)
+                             checkpoints=checkpoints, autopilot=autopilot)
+        roles.services(0, autopilot)  # a clear error for an unknown one
+        # flown through MAVLink: one simulated PX4 per vehicle on a UDP port of its own,
+        # sending to its bridge as PX4 sends to a companion computer
+        sims = {i: free_udp_port() for i in range(eff.vehicles.count)} \
+            if autopilot == "mavlink" else {}
+        self.launch.mavlink = {i: f"udpin://127.0.0.1:{p}" for i, p in sims.items()}
+        self._sim_links = {i: f"udpout:127.0.0.1:{p}" for i, p in sims.items()}
         if env:
             self.launch.env.update(env)
         self.keys = Keys(mission)
         self.security = None  # secure: the run's certificates and credentials (security.py)
         # the router drops what a peer sends on a key beyond its rate (rate_limits.py)
-        limits = rate_limits.downsampling(eff, self.keys, eff.vehicles.count, speed)
+        limits = rate_limits.downsampling(eff, self.keys, eff.vehicles.count, speed,
+                                          autopilot)
         if secure:
             from smc.launch import security
 
             # mutual TLS, a user and password per process, access control on the router;
             # all secrets under out/secure (mode 0600), none in a log or on a command line.
             try:
-                sec = self.security = security.make_profile(out / "secure", mission,
-                                                            eff.vehicles.count)
+                sec = self.security = security.make_profile(
+                    out / "secure", mission, eff.vehicles.count, autopilot=autopilot)
             except (OSError, RuntimeError) as e:  # make_profile left nothing behind
                 raise LaunchError(f"cannot make the secure profile in {out / 'secure'}: "
                                   f"{e}") from None
@@ -120,11 +148,16 @@ class ProcessMission:
         """Named warnings from the mission's status, health and liveliness (watch.py),
         checked in fly_until; everything said is kept in launch.warnings."""
         self.watch = Watch(self.station.bus, self.keys, self.launch.n_vehicles,
-                           self.scenario.mission.replan_period)
+                           self.scenario.mission.replan_period, self.launch.autopilot)
         self.launch.warnings = self.watch.said
         return self.watch
 
     def start_services(self) -> None:
+        for i, link in self._sim_links.items():  # the autopilots first, as on a field
+            self.launch.spawn(f"mavlink-sim-{i}", [
+                "-m", "smc_services.mavlink_sim", "--id", str(i), "--scenario",
+                str(self.launch.scenario_path), "--mavlink", link, "--speed",
+                f"{self.launch.speed:g}"], role="mavlink-sim", ident=i)
         for role, ident in self.launch.expected():
             self.launch.spawn_service(role, ident)
 
@@ -225,21 +258,24 @@ class ProcessMission:
 def run(sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None, speed: float = 1.0,
         duration: float | None = None, seed: int | None = None, mission: str = "default",
         progress=None, stop_event: threading.Event | None = None,
-        strategy: str | None = None, secure: bool = False, warn=None) -> Launch:
+        strategy: str | None = None, secure: bool = False, warn=None,
+        autopilot: str = "sim") -> Launch:
     """Run a whole mission over Zenoh; returns when it is over (or stop_event is set).
 
     progress(t, status) is called as the mission goes, warn(warning) for each named
     warning as it begins (watch.py; all of them end up in launch.warnings). Raises
     LaunchError if a service dies unexpectedly (after stopping the rest). secure: TLS
     links, per-service users and the router's access control, with certificates made for
-    this run (security.py).
+    this run (security.py). autopilot "mavlink": each vehicle a simulated PX4
+    (mavlink-sim) flown by an autopilot-bridge over UDP on loopback, not vehicle-sim.
     No checkpoints: a dead service ends this run, so they would never be read, and each
     costs a file replace (~0.25 ms here, ten per mission second with 4 vehicles: at x50 the
     services fell behind). ProcessMission (tests) and deployments (deploy/smc.env) keep them.
     """
     stop_event = stop_event or threading.Event()
     with ProcessMission(sc, out, vehicles=vehicles, speed=speed, duration=duration, seed=seed,
-                 mission=mission, strategy=strategy, secure=secure, checkpoints=False) as m:
+                 mission=mission, strategy=strategy, secure=secure, checkpoints=False,
+                 autopilot=autopilot) as m:
         if m.bring_up(stop_event=stop_event):
             m.watch_run()
             m.start_mission()

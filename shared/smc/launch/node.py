@@ -57,6 +57,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-log-mb", type=_megabytes, default=None,
                    help="recorder: every segment of the log together within this (MB, "
                    "default 4096); what would exceed it is dropped and counted")
+    p.add_argument("--mavlink", help="autopilot-bridge: the autopilot's MAVLink link, e.g. "
+                   "udpin://0.0.0.0:14540, udpout://HOST:PORT, tcp://HOST:PORT, "
+                   "serial:///dev/ttyUSB0:57600")
     p.add_argument("--state", help="folder for this service's checkpoints, restored when it "
                    "is restarted during the same mission (e.g. /var/lib/smc/state)")
 
@@ -280,7 +283,10 @@ class _MissionClock(zb.WallClock):
 
 
 def _options(args, first_run: bool) -> dict:
-    """The service-specific options of a run (the recorder's log and its bounds)."""
+    """The service-specific options of a run (the recorder's log and its bounds, the
+    bridge's MAVLink link)."""
+    if getattr(args, "mavlink", None):
+        return {"mavlink": args.mavlink}
     if not args.log:
         return {}
     options = {"path": args.log, "first_run": first_run}

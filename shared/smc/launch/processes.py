@@ -52,6 +52,8 @@ class Launch:
     procs: dict[str, Proc] = field(default_factory=dict)
     checkpoints: bool = True  # services checkpoint into state_dir (for restarts)
     warnings: list = field(default_factory=list)  # what the watch said during the run
+    autopilot: str = "sim"  # what flies the vehicles (roles.AUTOPILOTS)
+    mavlink: dict[int, str] = field(default_factory=dict)  # vehicle -> its bridge's link
 
     @property
     def log_dir(self) -> Path:
@@ -67,7 +69,7 @@ class Launch:
         return self.out / "state"
 
     def expected(self) -> list[tuple[str, int]]:
-        return roles.services(self.n_vehicles)
+        return roles.services(self.n_vehicles, self.autopilot)
 
     # -- processes ---------------------------------------------------------------------------
     def spawn(self, name: str, argv: list[str], role: str = "", ident: int = 0,
@@ -97,6 +99,8 @@ class Launch:
                 "--mission", self.mission]
         if self.checkpoints:
             argv += ["--state", str(self.state_dir)]
+        if role == "autopilot-bridge":
+            argv += ["--mavlink", self.mavlink[ident]]
         if role == "recorder":  # a restart (respawn) adds a segment to this log
             argv += ["--log", str(self.mcap)]
         return self.spawn(name, argv, role, ident)
@@ -147,12 +151,22 @@ class Launch:
                  if p.role in roles.BY_NAME and roles.role(p.role).per_vehicle]
         order += [n for n in ("coordinator", "fusion") if n in self.procs]
         self.stop(order)
+        # what stands in for an autopilot (mavlink-sim): after its bridge, as a real
+        # aircraft outlives its companion computer
+        self.stop([n for n, p in self.procs.items() if p.role not in roles.BY_NAME
+                   and n not in ("recorder", "router")])
         self.stop(["recorder"])  # last, so it records everything the others said
         self.stop(["router"])
 
 
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 

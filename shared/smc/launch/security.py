@@ -54,9 +54,9 @@ DELIVER = ["put", "delete", "reply", "liveliness_token"]  # every service may re
 EC_KEY = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]  # P-256
 
 
-def service_users(n_vehicles: int) -> list[str]:
+def service_users(n_vehicles: int, autopilot: str = "sim") -> list[str]:
     """The Zenoh user of every process of a mission: its process name (smc.runtime.roles)."""
-    return [roles.process_name(r, i) for r, i in roles.processes(n_vehicles)]
+    return [roles.process_name(r, i) for r, i in roles.processes(n_vehicles, autopilot)]
 
 
 def writes(keys: Keys, role: str, ident: int = 0) -> dict[str, list[str]]:
@@ -68,19 +68,19 @@ def writes(keys: Keys, role: str, ident: int = 0) -> dict[str, list[str]]:
             if v}
 
 
-def access_control(mission: str, n_vehicles: int) -> dict:
+def access_control(mission: str, n_vehicles: int, autopilot: str = "sim") -> dict:
     """The router's `access_control` block for one mission of n_vehicles (module doc)."""
     keys = Keys(mission)
     rules = [
         _rule("meet", MEET, ["**"], ["ingress", "egress"]),
         _rule("deliver", DELIVER, ["**"], ["egress"]),
     ]
-    users = service_users(n_vehicles)
+    users = service_users(n_vehicles, autopilot)
     # a subject per service: its user name AND its certificate's CN (Zenoh ANDs the
     # properties of a subject), so a password without the key, or the reverse, is no one
     subjects = [{"id": u, "usernames": [u], "cert_common_names": [u]} for u in users]
     policies = [{"id": "services", "rules": ["meet", "deliver"], "subjects": users}]
-    for role, ident in roles.processes(n_vehicles):
+    for role, ident in roles.processes(n_vehicles, autopilot):
         user, ids = roles.process_name(role, ident), []
         for kind, key_exprs in writes(keys, role, ident).items():
             messages = ["put", "delete"] if kind == "put" else [kind]
@@ -118,6 +118,7 @@ class Profile:
     certs: Certificates
     passwords: Path  # the router's usrpwd dictionary: `user:password` lines
     credentials: dict[str, str] = field(repr=False)  # user -> password
+    autopilot: str = "sim"  # what flies the vehicles: their simulators, or bridges
 
     def router_extra(self) -> dict:
         return {
@@ -128,7 +129,7 @@ class Profile:
                                  "enable_mtls": True}},  # a client must show a cert of the CA
                 "auth": {"usrpwd": {"dictionary_file": str(self.passwords)}},
             },
-            "access_control": access_control(self.mission, self.n_vehicles),
+            "access_control": access_control(self.mission, self.n_vehicles, self.autopilot),
         }
 
     def client_extra(self, user: str | None) -> dict:
@@ -150,7 +151,7 @@ class Profile:
 
 def make_profile(dir: Path, mission: str, n_vehicles: int,
                  hosts: tuple[str, ...] = ("127.0.0.1", "localhost"),
-                 days: int = 7) -> Profile:
+                 days: int = 7, autopilot: str = "sim") -> Profile:
     """CA, router certificate for `hosts`, a certificate and a random password per
     service, the router's password file: everything a secure mission needs, under dir.
     If any of it fails, what this call wrote is removed (a half profile, or a CA key
@@ -158,7 +159,7 @@ def make_profile(dir: Path, mission: str, n_vehicles: int,
     Keys(mission)  # a clear error for a bad mission name
     dir = Path(dir).resolve()  # configs name files by absolute path
     new = not dir.exists()
-    users = service_users(n_vehicles)
+    users = service_users(n_vehicles, autopilot)
     passwords = dir / "passwords"
     try:
         _private_dir(dir)
@@ -170,7 +171,7 @@ def make_profile(dir: Path, mission: str, n_vehicles: int,
         if new:
             shutil.rmtree(dir, ignore_errors=True)
         raise
-    return Profile(dir, mission, n_vehicles, certs, passwords, credentials)
+    return Profile(dir, mission, n_vehicles, certs, passwords, credentials, autopilot)
 
 
 def make_certificates(dir: Path, hosts: tuple[str, ...] = ("127.0.0.1", "localhost"),
@@ -300,13 +301,17 @@ def main(argv: list[str] | None = None) -> int:
                    "default 127.0.0.1)")
     p.add_argument("--port", type=int, default=7447)
     p.add_argument("--days", type=int, default=365, help="certificate validity")
+    p.add_argument("--autopilot", choices=roles.AUTOPILOTS, default="sim",
+                   help="what flies the vehicles: their simulators, or autopilot bridges")
     args = p.parse_args(argv)
     hosts = tuple(args.hosts or ["127.0.0.1"])
     try:
-        profile = make_profile(args.dir, args.mission, args.vehicles, hosts, args.days)
+        profile = make_profile(args.dir, args.mission, args.vehicles, hosts, args.days,
+                               args.autopilot)
         zenoh_dir = _private_dir(profile.dir / "zenoh")
         limits = rate_limits.downsampling(scenarios.Scenario(name=args.mission),
-                                          Keys(args.mission), args.vehicles, speed=1.0)
+                                          Keys(args.mission), args.vehicles, speed=1.0,
+                                          autopilot=args.autopilot)
         write_private_config(zenoh_dir / "router.json5", zb.router_config(
             f"tls/0.0.0.0:{args.port}", **profile.router_extra(), downsampling=limits))
         for user in profile.credentials:

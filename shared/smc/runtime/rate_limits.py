@@ -20,7 +20,8 @@ from smc.runtime.health import HEALTH_PERIOD
 HEADROOM = 10.0
 
 
-def nominal_rates(sc, keys: Keys, n_vehicles: int) -> dict[str, float]:
+def nominal_rates(sc, keys: Keys, n_vehicles: int, autopilot: str = "sim") \
+        -> dict[str, float]:
     """Hz of mission time at which each limited key is published (its one publisher)."""
     state_hz = sc.vehicle_sim.state_rate
     replan_hz = 1.0 / sc.mission.replan_period
@@ -28,17 +29,18 @@ def nominal_rates(sc, keys: Keys, n_vehicles: int) -> dict[str, float]:
     for i in range(n_vehicles):
         rates[keys.state(i)] = rates[keys.truth(i)] = state_hz
         rates[keys.command(i)] = replan_hz
-    for role, ident in roles.services(n_vehicles):
+    for role, ident in roles.services(n_vehicles, autopilot):
         rates[keys.health(role, ident)] = 1.0 / HEALTH_PERIOD
     return rates
 
 
-def downsampling(sc, keys: Keys, n_vehicles: int, speed: float) -> list[dict]:
+def downsampling(sc, keys: Keys, n_vehicles: int, speed: float,
+                 autopilot: str = "sim") -> list[dict]:
     """The router's `downsampling` config: ingress puts on each limited key at most
     HEADROOM x its nominal rate in wall time at this mission's `speed`."""
     if not speed > 0:
         raise ValueError(f"speed: expected a positive factor, got {speed}")
     rules = [{"key_expr": key, "freq": round(hz * speed * HEADROOM, 6)}
-             for key, hz in nominal_rates(sc, keys, n_vehicles).items()]
+             for key, hz in nominal_rates(sc, keys, n_vehicles, autopilot).items()]
     return [{"id": "per-key-rates", "flows": ["ingress"], "messages": ["put"],
              "rules": rules}]

@@ -13,6 +13,7 @@ from pathlib import Path
 import msgspec
 
 from smc.frames import METRES_PER, metres_per
+from smc.scenario.autopilot import AutopilotSpec  # noqa: F401
 from smc.scenario.search import (  # noqa: F401
     DetectZoneSpec,
     FusionSpec,
@@ -23,12 +24,12 @@ from smc.scenario.search import (  # noqa: F401
 )
 from smc.scenario.sections import (  # noqa: F401 (the sections are part of this API)
     STRATEGIES,
-    AutopilotSpec,
     CoordinatorSpec,
     CoverageSpec,
     GaussianSpec,
     MissionSpec,
     NetworkSpec,
+    OriginSpec,
     Pair,
     PriorSpec,
     RegionSpec,
