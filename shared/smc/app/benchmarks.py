@@ -359,6 +359,14 @@ def main(argv: list[str] | None = None) -> int:
           "respawn to alive " + ", ".join(f"{n} {s:.2f} s" for n, s in r["rejoin"].items())
           + f"; at the recorder's kill its last record was {r['recorder_lost_ms']:.1f} ms "
           "of wall time older")
+    from smc.app.bridge_bench import bridge_latency
+
+    b = bridge_latency()
+    print(f"autopilot-bridge, command published on the bus -> its first setpoint on the "
+          f"MAVLink wire (router, loopback, UDP): median {b['median_ms']:.1f} ms, p99 "
+          f"{b['p99_ms']:.1f} ms ({b['n']} of {b['sent']} commands at 10 Hz); goal median "
+          f"5 ms: {'met' if b['median_ms'] <= 5.0 else 'not met'}; {b['stream_hz']:.1f} "
+          f"setpoints/s on the wire (the 20 Hz stream, and one at once per command)")
     from smc.app.flood import flood
 
     f = flood()
