@@ -55,6 +55,21 @@ class FakeLink:
     def command_long_send(self, *args):
         self.sent.append(("command", args))
 
+    # an autopilot that takes the fence: asks for each item, then accepts (unless told)
+    fence_answer = mavlink.MAV_MISSION_ACCEPTED
+
+    def mission_count_send(self, ts, tc, count, mission_type):
+        self.sent.append(("fence count", (count, mission_type)))
+        for seq in range(count):
+            self.feed(mavlink.MAVLink_mission_request_int_message(245, 191, seq, mission_type))
+
+    def mission_item_int_send(self, ts, tc, seq, frame, command, current, auto, p1, p2, p3,
+                              p4, x, y, z, mission_type):
+        self.sent.append(("fence item", (seq, frame, command, p1, x, y, mission_type)))
+        if seq == int(p1) - 1:
+            self.feed(mavlink.MAVLink_mission_ack_message(245, 191, self.fence_answer,
+                                                          mission_type))
+
     def poll(self, limit=200):
         out, self.inbox = self.inbox, []
         return out
@@ -271,3 +286,31 @@ def test_a_bad_link_is_one_line_naming_it(url, words):
         busy = f"udpin://127.0.0.1:{taken.getsockname()[1]}"
         with pytest.raises(ValueError, match="cannot open it"):
             Link(busy)
+
+
+def test_the_vehicle_fence_is_the_autopilots_own_geofence_before_arming(rig):
+    sim, b, link, run, *_ = rig
+    telemetry(link)
+    run(2.5)
+    items = [a for k, a in link.sent if k == "fence item"]
+    v = b.ctx.gates.fence.vertices
+    assert [a[0] for a in items] == list(range(len(v)))
+    r = math.radians(20.0)
+    for (_, frame, command, p1, x, y, mtype), (vx, vy) in zip(items, v, strict=True):
+        assert frame == mavlink.MAV_FRAME_GLOBAL and mtype == mavlink.MAV_MISSION_TYPE_FENCE
+        assert command == mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION and p1 == len(v)
+        east = 0.3048 * (math.cos(r) * vx - math.sin(r) * vy)
+        north = 0.3048 * (math.sin(r) * vx + math.cos(r) * vy)
+        lat, lon, _ = pymap3d.enu2geodetic(east, north, 0.0, *ORIGIN)
+        assert (x, y) == (round(lat * 1e7), round(lon * 1e7))
+    assert b.fence.accepted and mavlink.MAV_CMD_COMPONENT_ARM_DISARM in link.commands()
+
+
+def test_a_refused_fence_keeps_the_vehicle_on_the_ground(rig):
+    sim, b, link, run, *_ = rig
+    link.fence_answer = mavlink.MAV_MISSION_NO_SPACE
+    telemetry(link)
+    run(4.0)
+    assert mavlink.MAV_CMD_COMPONENT_ARM_DISARM not in link.commands()
+    assert "fence not uploaded (refused: MAV_MISSION_NO_SPACE)" in b.preflight(b.wall())
+    assert b.ctx.rejections.by_reason() == {"MISSION_ACK: refused: MAV_MISSION_NO_SPACE": 1}

@@ -9,13 +9,15 @@ MAVLink 2 (pymavlink), in place of the vehicle simulator (paper sec. III).
                                                  acceleration as feed-forward; yaw, yaw
                                                  rate); COMMAND_LONG: set mode, arm, RTL
     MAVLink in  HEARTBEAT, LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT,
-                HOME_POSITION / GPS_GLOBAL_ORIGIN, GPS_RAW_INT, SYS_STATUS, COMMAND_ACK
+                HOME_POSITION / GPS_GLOBAL_ORIGIN, GPS_RAW_INT, SYS_STATUS, COMMAND_ACK,
+                MISSION_REQUEST_INT / MISSION_ACK (the fence's upload)
     parameters  --mavlink URL (udpin://HOST:PORT, udpout://, tcp://, serial:///dev/X:BAUD);
                 [autopilot] flavour, setpoint_rate, stream_before_engage, battery_min,
                 gps_fix_min, heartbeat_timeout; [region] origin, rotation, units (frames)
 
 Sequence, as PX4's offboard rules ask: pre-flight checks (a heartbeat, a home / EKF origin,
-a GPS fix, the battery), then setpoints streamed for stream_before_engage (> 1 s) before
+a GPS fix, the battery, the vehicle fence uploaded as the autopilot's own geofence and
+accepted: fence.py), then setpoints streamed for stream_before_engage (> 1 s) before
 OFFBOARD (GUIDED) is asked for and the vehicle armed; while the command is fresh its
 trajectory is streamed, a stale one turns into a hold setpoint inside the vehicle fence;
 the mission's end asks for MAV_CMD_NAV_RETURN_TO_LAUNCH. Every COMMAND_ACK is logged; a
@@ -25,6 +27,7 @@ failsafe acts (PX4: COM_OF_LOSS_T, COM_OBL_RC_ACT; ArduPilot: GUID_TIMEOUT).
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 
@@ -34,6 +37,7 @@ from smc import frames
 from smc.messages import TrajectoryCommand, VehicleState
 from smc.runtime.service import Context, Service
 from smc_services.autopilot_bridge import setpoints as sp
+from smc_services.autopilot_bridge.fence import FenceUpload
 from smc_services.autopilot_bridge.flavours import FLAVOURS, MAV_MODE_FLAG_SAFETY_ARMED
 from smc_services.autopilot_bridge.link import Link, mavutil
 
@@ -75,7 +79,13 @@ class AutopilotBridge(Service):
         self.stream_since: float | None = None
         self.acks: dict[int, int] = {}  # command -> last result
         self._said_preflight = ""
+        self._since: float | None = None  # wall time pre-flight checks first failed
         self._others: set[tuple[int, int]] = set()  # other autopilots heard (ignored)
+        # the vehicle fence, for the autopilot's own geofence (uploaded before arming)
+        v = ctx.gates.fence.vertices
+        lat, lon, _ = self.frame.to_geodetic(v[:, 0], v[:, 1], np.zeros(len(v)))
+        self.fence = FenceUpload(self.link, list(zip(lat.tolist(), lon.tolist(),
+                                                     strict=True)), ctx.log)
         self._hold: tuple[float, float] | None = None
         ctx.bus.subscribe(ctx.keys.command(i), TrajectoryCommand,
                           self.gated(ctx.gates.command, self.on_command))
@@ -133,11 +143,15 @@ class AutopilotBridge(Service):
     def _advance(self, now: float) -> None:
         wall = self.wall()
         if self.phase == "preflight":
+            if self.heartbeat is not None:
+                self.fence.tick(wall)
             problems = self.preflight(wall)
             if problems:
-                if problems != self._said_preflight:
-                    self.ctx.log.warning("vehicle %d: not ready to arm: %s", self.ctx.ident,
-                                         problems)
+                if problems != self._said_preflight:  # a warning once it lasts a while
+                    self._since = self._since or wall
+                    level = logging.WARNING if wall - self._since > 3.0 else logging.INFO
+                    self.ctx.log.log(level, "vehicle %d: not ready to arm: %s",
+                                     self.ctx.ident, problems)
                     self._said_preflight = problems
                 return
             self.ctx.log.info("vehicle %d: pre-flight checks passed; streaming setpoints",
@@ -168,6 +182,8 @@ class AutopilotBridge(Service):
                        f"< {self.spec.battery_min:g} %")
         if self.position is None:
             out.append("no local position")
+        if not self.fence.accepted:
+            out.append(f"fence not uploaded ({self.fence.state})")
         return ", ".join(out)
 
     def _send_setpoint(self, now: float) -> None:
@@ -268,6 +284,16 @@ class AutopilotBridge(Service):
     def _on_sys_status(self, m) -> None:
         if m.battery_remaining >= 0:
             self.battery = float(m.battery_remaining)
+
+    def _on_mission_request_int(self, m) -> None:
+        self.fence.on_request(m, self.wall())
+
+    _on_mission_request = _on_mission_request_int  # older autopilots ask this way
+
+    def _on_mission_ack(self, m) -> None:
+        self.fence.on_ack(m)
+        if not self.fence.accepted and self.fence.state.startswith("refused"):
+            self.ctx.rejections("MISSION_ACK", "mavlink/fence", self.fence.state)
 
     def _on_command_ack(self, m) -> None:
         self.acks[m.command] = m.result

@@ -41,6 +41,7 @@ from smc import frames
 from smc_services.mavlink_sim import params as px4_params
 from smc_services.mavlink_sim import setpoint as sp
 from smc_services.mavlink_sim.commander import ACCEPTED, DENIED, Commander
+from smc_services.mavlink_sim.fence import Geofence
 from smc_services.mavlink_sim.flight import Vehicle
 from smc_services.mavlink_sim.link import Link, mavlink
 from smc_services.mavlink_sim.telemetry import IDS, NAMES, Telemetry
@@ -78,6 +79,7 @@ class MavlinkSim:
         self.commander = Commander(self.vehicle, self.params, self.frame, self.origin, self.log)
         self.telemetry = Telemetry(link, self.vehicle, self.commander, self.frame, self.origin,
                                    spec, self.now())
+        self.geofence = Geofence(link, self.frame, self.log)
         self.refused: dict[tuple[str, str], int] = {}
         self.gcs: tuple[int, int] | None = None
         self.handlers = {
@@ -85,7 +87,8 @@ class MavlinkSim:
             "COMMAND_INT": self.on_command,
             "SET_POSITION_TARGET_LOCAL_NED": self.on_setpoint,
             "PARAM_REQUEST_LIST": self.on_param_list, "PARAM_REQUEST_READ": self.on_param_read,
-            "PARAM_SET": self.on_param_set, "PING": self.on_ping, "TIMESYNC": self.on_timesync}
+            "PARAM_SET": self.on_param_set, "PING": self.on_ping, "TIMESYNC": self.on_timesync,
+            "MISSION_COUNT": self.geofence.on_count, "MISSION_ITEM_INT": self.geofence.on_item}
         self.log.info("vehicle %d: system %d, %s on the ground at (%.1f, %.1f) = %.7f, %.7f; "
                       "%s", ident, self.sysid, spec.airframe, x, y, self.origin.lat,
                       self.origin.lon, self.commander.mode)
@@ -105,6 +108,10 @@ class MavlinkSim:
         for msg in self.link.poll():
             self.receive(msg, t)
         self.commander.update(t)
+        s = self.vehicle.state
+        if self.commander.armed and not self.vehicle.on_ground and \
+                self.geofence.outside(float(s[0]), float(s[1])):
+            self.commander.hold("geofence breached (GF_ACTION: Hold)")
         self.vehicle.fly(t, self.commander.task)
         self.telemetry.send_due(t)
         return min(self.telemetry.streams.first(),

@@ -244,6 +244,10 @@ class Commander:
     def _loss_t(self) -> float:
         return self.params["COM_OF_LOSS_T"]
 
+    def hold(self, why: str) -> None:
+        """Hold where it is now (a failsafe's, or the geofence's action)."""
+        self._hold(why)
+
     def _hold(self, why: str) -> None:
         s = self.vehicle.state
         self.point = (float(s[ap.X]), float(s[ap.Y]), float(s[ap.Z]))
