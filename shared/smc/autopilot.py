@@ -58,15 +58,15 @@ def params_vector(spec) -> np.ndarray:
     lat_max = spec.gravity * math.tan(math.radians(spec.bank_max)) if fixed_wing else math.inf
     return np.array([spec.kp, spec.kd, spec.lag, spec.accel_max, spec.turn_rate_max,
                      spec.speed_max, spec.climb_rate_max, spec.kz, spec.gust_tau,
-                     spec.gust_sigma, v_stall, lat_max])
+                     spec.gust_sigma, v_stall, lat_max, spec.hover_speed])
 
 
 @njit(cache=True, inline="always")
-def _turn_limited(ax, ay, vgx, vgy, w_max, lat_max):
+def _turn_limited(ax, ay, vgx, vgy, w_max, lat_max, v_hover):
     """(ax, ay) with its part lateral to the ground velocity within min(w_max |v_g|,
-    lat_max); unchanged near hover (|v_g| <= 0.5), where the track has no direction."""
+    lat_max); unchanged near hover (|v_g| <= v_hover), where the track has no direction."""
     vg = math.hypot(vgx, vgy)
-    if vg <= 0.5:
+    if vg <= v_hover:
         return ax, ay
     nx, ny = -vgy / vg, vgx / vg
     lat = ax * nx + ay * ny
@@ -89,6 +89,7 @@ def fly(state, n_sub, dt, t0, mode, ct, cx, cy, cvx, cvy, cax, cay, goal_x, goal
     kp, kd, lag, a_max, w_max, v_max, climb, kz, g_tau, g_sigma, v_stall, lat_max = (
         params[0], params[1], params[2], params[3], params[4], params[5], params[6],
         params[7], params[8], params[9], params[10], params[11])
+    v_hover = params[12]
     g_gain = g_sigma * math.sqrt(2.0 * dt / g_tau)
     idx = 0
     n_ref = ct.shape[0]
@@ -123,7 +124,7 @@ def fly(state, n_sub, dt, t0, mode, ct, cx, cy, cvx, cvy, cax, cay, goal_x, goal
         else:
             acx, acy = 0.0, 0.0
         # turn-rate limit on the ground track: |lateral acceleration| <= w_max |v_g|
-        acx, acy = _turn_limited(acx, acy, vgx, vgy, w_max, lat_max)
+        acx, acy = _turn_limited(acx, acy, vgx, vgy, w_max, lat_max, v_hover)
         a = math.hypot(acx, acy)
         if a > a_max:
             acx *= a_max / a
@@ -152,11 +153,12 @@ def fly(state, n_sub, dt, t0, mode, ct, cx, cy, cvx, cvy, cax, cay, goal_x, goal
         vgy = state[VY] + wind_y + state[GY]
         state[X] += vgx * dt
         state[Y] += vgy * dt
-        if math.hypot(vgx, vgy) > 0.5:
+        if math.hypot(vgx, vgy) > v_hover:
             state[HEADING] = math.atan2(vgy, vgx)
         # the achieved acceleration within the limit too, on the track now flown: the lag
         # must not turn it faster than the airframe can
-        state[AX], state[AY] = _turn_limited(state[AX], state[AY], vgx, vgy, w_max, lat_max)
+        state[AX], state[AY] = _turn_limited(state[AX], state[AY], vgx, vgy, w_max, lat_max,
+                                             v_hover)
         # altitude hold with a climb-rate limit
         vz_cmd = min(max(kz * (z_ref - state[Z]), -climb), climb)
         state[VZ] += (vz_cmd - state[VZ]) * k

@@ -236,7 +236,8 @@ class VehicleSim(Service):
         vgx = s[ap.VX] + self.wind[0] + s[ap.GX]
         vgy = s[ap.VY] + self.wind[1] + s[ap.GY]
         speed = math.hypot(vgx, vgy)
-        turn = (vgx * s[ap.AY] - vgy * s[ap.AX]) / speed**2 if speed > 0.5 else 0.0
+        turn = (vgx * s[ap.AY] - vgy * s[ap.AX]) / speed**2 \
+            if speed > spec.hover_speed else 0.0
         if self.mode == "landed":
             speed = turn = 0.0
         heading = math.remainder(s[ap.HEADING], math.tau)

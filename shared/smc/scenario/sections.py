@@ -226,6 +226,7 @@ class VehicleSimSpec(_Spec):
     stall_speed: float = 5.0  # fixed wing: least airspeed [length/s]
     bank_max: float = 30.0  # fixed wing: bank limit [degrees]
     gravity: float = 9.80665 / 0.3048  # g [length/s^2] (in feet), for the bank limit
+    hover_speed: float = 0.5  # ground speed [length/s] below which the track has no direction
     state_rate: float = 10.0  # Hz of published state estimates
     physics_dt: float = 0.02  # integration step [s]
     kp: float = 1.0  # position feedback [1/s^2]
@@ -247,7 +248,7 @@ class VehicleSimSpec(_Spec):
     lengths: ClassVar[dict[str, int]] = {
         "accel_max": 1, "speed_max": 1, "climb_rate_max": 1, "wind_speed": 1,
         "gust_sigma": 1, "noise_position": 1, "noise_velocity": 1, "stall_speed": 1,
-        "gravity": 1}
+        "gravity": 1, "hover_speed": 1}
 
     def __post_init__(self) -> None:
         for name in self.__struct_fields__:
