@@ -17,7 +17,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from smc import scenario  # noqa: E402
-from smc.messages import TrajectoryCommand, VehicleState  # noqa: E402
+from smc.messages import AutopilotReport, TrajectoryCommand, VehicleState  # noqa: E402
 from smc.mission import Mission  # noqa: E402
 from smc.runtime.bus import Keys  # noqa: E402
 from smc.runtime.inproc import Simulation  # noqa: E402
@@ -236,8 +236,13 @@ def test_untrusted_input_is_ignored_and_refusals_counted(rig):
     assert b.position == good and b.link.target == (1, 1)
     link.feed(mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_DO_SET_MODE,
                                                   mavlink.MAV_RESULT_DENIED))
-    run(1.5)
+    reports = []
+    station = rig[5]
+    station.subscribe(b.ctx.keys.autopilot(1), AutopilotReport, lambda k, m: reports.append(m))
+    run(2.6)
     assert b.ctx.rejections.by_reason() == {"COMMAND_ACK: denied": 1}
+    assert reports and reports[-1].last == "MAV_CMD_DO_SET_MODE: denied"
+    assert reports[-1].refused == 1 and reports[-1].vehicle == 1
     assert states and all(s.mode == "waiting" for s in states)
 
 

@@ -11,7 +11,7 @@ import sys
 
 import pytest
 
-from smc.messages import TrajectoryCommand, TruePose, VehicleState
+from smc.messages import MissionStatus, TrajectoryCommand, TruePose, VehicleState
 from smc_services.recorder.mcap_log import read_mcap
 
 
@@ -35,6 +35,11 @@ def test_a_mission_flown_through_mavlink_autopilots(tmp_path):
         assert {"waiting", "tracking"} <= {s.mode for s in mine}  # armed, then offboard
         assert max(s.z for s in mine) > 40.0  # took off to its layer (ft)
     assert {m.vehicle for _, _, m in messages if isinstance(m, TrajectoryCommand)} == {0, 1}
+    # what each autopilot said reached the coordinator's MissionStatus
+    status = [m for _, _, m in messages if isinstance(m, MissionStatus)]
+    mid = [s for s in status if 20.0 < s.t < 50.0]
+    assert mid and all(set(s.autopilots) == {0, 1} for s in mid)
+    assert all(a.startswith("offboard, armed, engaged") for a in mid[-1].autopilots.values())
     with open(out / "trajectory.csv") as f:  # what the autopilots reported
         rows = list(csv.DictReader(f))
     assert {r["vehicle"] for r in rows} == {"0", "1"}

@@ -46,6 +46,7 @@ class Gates:
     command_age: float  # s: a command issued longer ago than this is stale
     lead: float  # s: how long before `issued` a command's first sample may start
     detect_margin: float  # how far from its footprint's centre a detection may be reported
+    hover: float = 0.5  # ground speed below which a track has no direction (a length/s)
 
     @classmethod
     def of(cls, mission) -> Gates:
@@ -66,7 +67,8 @@ class Gates:
             accel_max=trust.rate_factor * max(sim.accel_max, lim.v_max * lim.w_max),
             future=trust.future_tolerance, command_age=sim.command_timeout,
             lead=mission.replan_period,
-            detect_margin=sc.sensor.radius + 4 * sc.sensor.position_noise)
+            detect_margin=sc.sensor.radius + 4 * sc.sensor.position_noise,
+            hover=sim.hover_speed)
 
     # -- one gate per message kind -------------------------------------------------------
     def state(self, st: VehicleState | TruePose, now: float) -> str | None:
@@ -79,7 +81,7 @@ class Gates:
             return TOO_HIGH
         if st.speed > self.speed_max:
             return TOO_FAST
-        if abs(st.turn_rate) > max(self.rate_max, self.accel_max / max(st.speed, 0.5)):
+        if abs(st.turn_rate) > max(self.rate_max, self.accel_max / max(st.speed, self.hover)):
             return TOO_SHARP
         return None
 
@@ -100,6 +102,10 @@ class Gates:
         if not np.all(self.fence.contains(cmd.x, cmd.y)):
             return LEAVES_FENCE
         return None
+
+    def report(self, r, now: float) -> str | None:
+        """An autopilot's report (messages.AutopilotReport): when it was made."""
+        return FUTURE if r.t > now + self.future else None
 
     def look(self, look: Look, now: float) -> str | None:
         """A camera look: where and when it was taken, and its detections."""

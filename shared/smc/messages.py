@@ -141,6 +141,8 @@ class MissionStatus(_Message, tag="mission_status/1"):
     altitudes: list[F]
     replans: Annotated[int, Meta(ge=0)]
     rejected: Annotated[int, Meta(ge=0)] = 0
+    # vehicle -> its autopilot's last report, in a line (vehicles flown through MAVLink)
+    autopilots: Annotated[dict[Id, Line], Meta(max_length=256)] = {}
 
 
 class MissionStart(_Message, tag="mission_start/1"):
@@ -163,6 +165,21 @@ class MissionStop(_Message, tag="mission_stop/1"):
 
 
 Count = Annotated[int, Meta(ge=0)]
+Line = Annotated[str, Meta(max_length=200)]
+
+
+class AutopilotReport(_Message, tag="autopilot_report/1"):
+    """What a vehicle's autopilot says, through its bridge: its mode, whether armed, how
+    far the bridge's sequence got, and the last MAVLink ACK or failure (at 1 Hz and on
+    each ACK). The coordinator carries the last of each vehicle in MissionStatus."""
+
+    vehicle: Id
+    t: Time
+    mode: Line  # the autopilot's own ("offboard", "auto.loiter", "guided", ...)
+    armed: bool
+    phase: Literal["preflight", "streaming", "engaged", "returning"]
+    last: Line = ""  # e.g. "MAV_CMD_DO_SET_MODE: accepted", "not ready to arm: GPS fix 1"
+    refused: Count = 0  # ACKs and uploads the autopilot refused so far
 
 
 class Health(_Message, tag="health/1"):
@@ -180,9 +197,9 @@ class Health(_Message, tag="health/1"):
 
 
 ALL_TYPES = (VehicleState, TruePose, TrajectoryCommand, Look, TargetBeliefs, MissionStatus,
-             MissionStart, MissionStop, Health)
+             MissionStart, MissionStop, Health, AutopilotReport)
 Message = (VehicleState | TruePose | TrajectoryCommand | Look | TargetBeliefs | MissionStatus
-           | MissionStart | MissionStop | Health)
+           | MissionStart | MissionStop | Health | AutopilotReport)
 
 ENCODING = "application/x-msgpack"
 

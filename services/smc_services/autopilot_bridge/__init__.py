@@ -4,6 +4,8 @@ MAVLink 2 (pymavlink), in place of the vehicle simulator (paper sec. III).
     subscribes  smc/<m>/vehicle/<id>/command     TrajectoryCommand (eq. 33), gated
     publishes   smc/<m>/vehicle/<id>/state       VehicleState from the autopilot's estimate,
                                                  [vehicle_sim] state_rate
+                smc/<m>/vehicle/<id>/autopilot   AutopilotReport: mode, armed, the last ACK
+                                                 or failure; 1 Hz and on each ACK
     MAVLink out SET_POSITION_TARGET_LOCAL_NED    the command sampled now, [autopilot]
                                                  setpoint_rate (position; velocity and
                                                  acceleration as feed-forward; yaw, yaw
@@ -34,7 +36,7 @@ import time
 import numpy as np
 
 from smc import frames
-from smc.messages import TrajectoryCommand, VehicleState
+from smc.messages import AutopilotReport, TrajectoryCommand, VehicleState
 from smc.runtime.service import Context, Service
 from smc_services.autopilot_bridge import setpoints as sp
 from smc_services.autopilot_bridge.fence import FenceUpload
@@ -89,7 +91,8 @@ class AutopilotBridge(Service):
         self._hold: tuple[float, float] | None = None
         ctx.bus.subscribe(ctx.keys.command(i), TrajectoryCommand,
                           self.gated(ctx.gates.command, self.on_command))
-        self._state_key = ctx.keys.state(i)
+        self._state_key, self._report_key = ctx.keys.state(i), ctx.keys.autopilot(i)
+        self.last_event, self.refused = "", 0
         if link is None:  # a real link: be ready only with an autopilot behind it
             self.wait_for_autopilot(self.spec.connect_timeout)
 
@@ -98,6 +101,19 @@ class AutopilotBridge(Service):
         self.ctx.clock.every(1.0 / self.spec.setpoint_rate, self.tick)
         self.ctx.clock.every(1.0 / self.ctx.mission.scenario.vehicle_sim.state_rate,
                              self._publish_state)
+        self.ctx.clock.every(1.0, self.report)
+
+    def report(self, event: str | None = None) -> None:
+        """The autopilot's AutopilotReport (the coordinator puts it in MissionStatus);
+        `event`: a new last ACK or failure. Before the go it is only kept."""
+        if event:
+            self.last_event = event
+        if not self.ctx.clock.running():
+            return
+        self.ctx.bus.publish(self._report_key, AutopilotReport(
+            vehicle=self.ctx.ident, t=self.ctx.clock.now(), mode=self.mode_name[:200],
+            armed=self.armed, phase=self.phase, last=self.last_event[:200],
+            refused=self.refused))
 
     def wait_for_autopilot(self, timeout: float) -> bool:
         """Before the go: listen until the autopilot has said who and where it is (a
@@ -153,10 +169,12 @@ class AutopilotBridge(Service):
                     self.ctx.log.log(level, "vehicle %d: not ready to arm: %s",
                                      self.ctx.ident, problems)
                     self._said_preflight = problems
+                    self.report(f"not ready to arm: {problems}")
                 return
             self.ctx.log.info("vehicle %d: pre-flight checks passed; streaming setpoints",
                               self.ctx.ident)
             self.phase, self.stream_since = "streaming", wall
+            self.report("pre-flight checks passed")
         elif self.phase == "streaming" and wall - self.stream_since >= \
                 self.spec.stream_before_engage:
             self._command(mavlink.MAV_CMD_DO_SET_MODE,
@@ -167,6 +185,7 @@ class AutopilotBridge(Service):
             self.ctx.log.info("vehicle %d: mission over: return to launch", self.ctx.ident)
             self._command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
             self.phase = "returning"
+            self.report("mission over: return to launch")
 
     def preflight(self, wall: float) -> str:
         """What keeps the vehicle from arming ('' when nothing does)."""
@@ -294,6 +313,8 @@ class AutopilotBridge(Service):
         self.fence.on_ack(m)
         if not self.fence.accepted and self.fence.state.startswith("refused"):
             self.ctx.rejections("MISSION_ACK", "mavlink/fence", self.fence.state)
+            self.refused += 1
+        self.report(f"fence {self.fence.state}")
 
     def _on_command_ack(self, m) -> None:
         self.acks[m.command] = m.result
@@ -303,6 +324,8 @@ class AutopilotBridge(Service):
         else:
             self.ctx.log.warning("vehicle %d: %s refused: %s", self.ctx.ident, name, result)
             self.ctx.rejections("COMMAND_ACK", f"mavlink/{name}", result)
+            self.refused += 1
+        self.report(f"{name}: {result}")
 
     # -- state out ---------------------------------------------------------------------------
     def _mission_position(self) -> tuple[float, float, float, float]:

@@ -2,11 +2,13 @@
 
     subscribes  smc/<m>/vehicle/*/state          VehicleState (feedback, sec. III.B)
                 smc/<m>/fusion/targets           TargetBeliefs (the adapted prior, later)
+                smc/<m>/vehicle/*/autopilot      AutopilotReport (vehicles flown through
+                                                 MAVLink: into MissionStatus)
                 liveliness smc/<m>/alive/vehicle-sim/*   joins and leaves (or
                            smc/<m>/alive/autopilot-bridge/*: a real autopilot's vehicle)
     publishes   smc/<m>/vehicle/<id>/command     TrajectoryCommand (eq. 33), every replan
                 smc/<m>/coordinator/status       MissionStatus: phi, live vehicles, layers,
-                                                 messages turned away
+                                                 messages turned away, autopilots
     parameters  [mission] replan_period, horizon, dt; [vehicles] model and limits, altitude
                 band; [coordinator] strategy (smc | lawnmower | random), stale_timeout;
                 [search] w0, adapt
@@ -39,7 +41,13 @@ import numpy as np
 
 from smc.adapted_prior import adapted, gaussian_coefficients
 from smc.coverage import MAX_SAMPLE_GAP, CoverageState
-from smc.messages import MissionStatus, TargetBeliefs, TrajectoryCommand, VehicleState
+from smc.messages import (
+    AutopilotReport,
+    MissionStatus,
+    TargetBeliefs,
+    TrajectoryCommand,
+    VehicleState,
+)
 from smc.mission import make_planner
 from smc.runtime import checkpoint, roles
 from smc.runtime.bus import key_id
@@ -80,6 +88,9 @@ class Coordinator(Service):
         ctx.bus.subscribe(k.state(), VehicleState, self.gated(ctx.gates.state, self.on_state))
         ctx.bus.subscribe(k.targets(), TargetBeliefs,
                           self.gated(ctx.gates.beliefs, self.on_beliefs))
+        ctx.bus.subscribe(k.autopilot(), AutopilotReport,
+                          self.gated(ctx.gates.report, self.on_autopilot))
+        self.autopilots: dict[int, str] = {}  # vehicle -> its autopilot's last report
         for role in roles.ROLES:  # what flies each vehicle: its simulator, or its bridge
             if role.autopilot is not None:
                 ctx.bus.watch_alive(k.alive(role.name), self.on_alive)
@@ -122,6 +133,16 @@ class Coordinator(Service):
             "layers": self.layers})
 
     # -- inputs ----------------------------------------------------------------------------
+    def on_autopilot(self, key: str, r: AutopilotReport) -> None:
+        """A vehicle's autopilot, in a line for MissionStatus (only from its own key)."""
+        if key_id(key, -2) != r.vehicle:
+            self.ctx.rejections("AutopilotReport", key, "for another vehicle")
+            return
+        armed = "armed" if r.armed else "disarmed"
+        self.autopilots[r.vehicle] = (f"{r.mode}, {armed}, {r.phase}"
+                                      + (f"; {r.last}" if r.last else "")
+                                      + (f" ({r.refused} refused)" if r.refused else ""))[:200]
+
     def on_alive(self, key: str, alive: bool) -> None:
         i = key_id(key, -1)
         if i is None:
@@ -193,7 +214,8 @@ class Coordinator(Service):
         self.ctx.bus.publish(self.ctx.keys.status(), MissionStatus(
             t=now, phi=_finite_or_none(self.coverage.phi), live=sorted(self.live),
             altitudes=[self._layer(i) for i in sorted(self.live)], replans=self.replans,
-            rejected=sum(self.report_health.counts().values())))
+            rejected=sum(self.report_health.counts().values()),
+            autopilots=dict(self.autopilots)))
         if self.ctx.state is not None:
             self._checkpoint()
         self.report_health()

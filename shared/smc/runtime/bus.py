@@ -102,6 +102,9 @@ class Keys:
     def command(self, vehicle="*") -> str:
         return self._k("vehicle", vehicle, "command")
 
+    def autopilot(self, vehicle="*") -> str:
+        return self._k("vehicle", vehicle, "autopilot")
+
     def truth(self, vehicle="*") -> str:
         return self._k("sim", "vehicle", vehicle, "truth")
 

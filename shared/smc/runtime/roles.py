@@ -40,7 +40,8 @@ ROLES: tuple[Role, ...] = (
     Role("vehicle-sim", True, "smc_services.vehicle_sim",
          lambda k, i: [k.state(i), k.truth(i), k.health("vehicle-sim", i)], "sim"),
     Role("autopilot-bridge", True, "smc_services.autopilot_bridge",
-         lambda k, i: [k.state(i), k.health("autopilot-bridge", i)], "mavlink"),
+         lambda k, i: [k.state(i), k.autopilot(i), k.health("autopilot-bridge", i)],
+         "mavlink"),
     Role("atr-sensor", True, "smc_services.atr_sensor",
          lambda k, i: [k.look(i), k.health("atr-sensor", i)]),
 )
