@@ -24,6 +24,7 @@ from smc.runtime.inproc import Simulation  # noqa: E402
 from smc.runtime.service import Context  # noqa: E402
 from smc_services.autopilot_bridge import AutopilotBridge  # noqa: E402
 from smc_services.autopilot_bridge import setpoints as sp  # noqa: E402
+from smc_services.autopilot_bridge.flavours import FLAVOURS  # noqa: E402
 
 ORIGIN = (47.3977, 8.5456, 488.0)  # the mission frame's (0, 0, 0)
 HOME = (47.3979, 8.5459, 489.5)  # the autopilot's EKF origin, a little away
@@ -156,6 +157,19 @@ def test_setpoints_stream_over_a_second_before_offboard_and_arming(rig):
     before = [a for a in link.setpoints()]
     assert len(before) >= b.spec.setpoint_rate * (b.spec.stream_before_engage - 0.1)
     assert b.stream_since == first
+
+
+def test_ardupilot_is_put_in_guided_armed_and_told_to_take_off(rig):
+    sim, b, link, run, *_ = rig
+    b.flavour = FLAVOURS["ardupilot"]
+    telemetry(link)
+    run(2.0)
+    cmds = [a for k, a in link.sent if k == "command"]
+    assert [a[2] for a in cmds] == [mavlink.MAV_CMD_DO_SET_MODE,
+                                    mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                                    mavlink.MAV_CMD_NAV_TAKEOFF]
+    assert cmds[0][4:6] == (1, 4.0)  # custom mode enabled, ArduCopter GUIDED
+    assert cmds[2][10] == pytest.approx(b.z_layer * 0.3048)  # param7: metres above home
 
 
 def test_a_tracking_setpoint_is_the_command_in_the_autopilots_ned(rig):

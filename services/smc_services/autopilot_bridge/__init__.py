@@ -10,8 +10,9 @@ MAVLink 2 (pymavlink), in place of the vehicle simulator (paper sec. III).
                                                  setpoint_rate (position; velocity and
                                                  acceleration as feed-forward; yaw, yaw
                                                  rate); COMMAND_LONG: set mode, arm, RTL
-    MAVLink in  HEARTBEAT, LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT,
-                HOME_POSITION / GPS_GLOBAL_ORIGIN, GPS_RAW_INT, SYS_STATUS, COMMAND_ACK,
+    MAVLink in  HEARTBEAT, LOCAL_POSITION_NED, ATTITUDE,
+                HOME_POSITION / GPS_GLOBAL_ORIGIN, GPS_RAW_INT, SYS_STATUS /
+                BATTERY_STATUS, COMMAND_ACK,
                 MISSION_REQUEST_INT / MISSION_ACK (the fence's upload)
     parameters  --mavlink URL (udpin://HOST:PORT, udpout://, tcp://, serial:///dev/X:BAUD);
                 [autopilot] flavour, setpoint_rate, stream_before_engage, battery_min,
@@ -180,6 +181,9 @@ class AutopilotBridge(Service):
             self._command(mavlink.MAV_CMD_DO_SET_MODE,
                           *self.flavour.set_mode_params(self.flavour.guided))
             self._command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+            if self.flavour.takeoff_first:  # ArduPilot: GUIDED setpoints only once airborne
+                self._command(mavlink.MAV_CMD_NAV_TAKEOFF, *[0.0] * 6,
+                              self.z_layer * self.frame.scale)  # metres above home
             self.phase = "engaged"
         if self.phase == "engaged" and now >= self.ctx.end:
             self.ctx.log.info("vehicle %d: mission over: return to launch", self.ctx.ident)
@@ -303,6 +307,8 @@ class AutopilotBridge(Service):
     def _on_sys_status(self, m) -> None:
         if m.battery_remaining >= 0:
             self.battery = float(m.battery_remaining)
+
+    _on_battery_status = _on_sys_status  # the same field, per battery
 
     def _on_mission_request_int(self, m) -> None:
         self.fence.on_request(m, self.wall())

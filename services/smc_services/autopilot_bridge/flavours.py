@@ -3,7 +3,8 @@ ask for one (MAV_CMD_DO_SET_MODE), and which of our modes (messages.Mode) each i
 
 PX4 (px4_custom_mode.h): custom_mode = main << 16 | sub << 24; OFFBOARD is main mode 6,
 AUTO (4) has sub modes READY 1, TAKEOFF 2, LOITER 3, MISSION 4, RTL 5, LAND 6.
-ArduPilot Copter: custom_mode is the mode number; GUIDED 4, LOITER 5, RTL 6, LAND 9.
+ArduPilot Copter: custom_mode is the mode number; GUIDED 4, LOITER 5, RTL 6, LAND 9; in
+GUIDED it follows position targets only once airborne (MAV_CMD_NAV_TAKEOFF after arming).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ class Flavour:
     guided: str  # the mode that follows our setpoints
     hold: str  # where it is told to wait
     rtl: str  # home and land
+    takeoff_first: bool = False  # armed on the ground, it must be told to take off
 
     def mode_name(self, custom_mode: int) -> str:
         """'offboard', 'auto.loiter', 'guided', ...; 'unknown(N)' for what we do not know."""
@@ -60,4 +62,4 @@ class Flavour:
 
 
 FLAVOURS = {"px4": Flavour("px4", "offboard", "auto.loiter", "auto.rtl"),
-            "ardupilot": Flavour("ardupilot", "guided", "loiter", "rtl")}
+            "ardupilot": Flavour("ardupilot", "guided", "loiter", "rtl", takeoff_first=True)}
