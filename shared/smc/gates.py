@@ -46,7 +46,7 @@ class Gates:
     command_age: float  # s: a command issued longer ago than this is stale
     lead: float  # s: how long before `issued` a command's first sample may start
     detect_margin: float  # how far from its footprint's centre a detection may be reported
-    hover: float = 0.5  # ground speed below which a track has no direction (a length/s)
+    hover: float  # ground speed below which a track has no direction ([vehicle_sim])
 
     @classmethod
     def of(cls, mission) -> Gates:

@@ -66,6 +66,21 @@ class ConvexFence:
                 return False
         return True
 
+    def pulled_in(self, x: float, y: float) -> tuple[float, float]:
+        """(x, y) if it is inside, else the point nearest to it, on the way to the vertex
+        centroid, that is (bisection: where to hold or loiter from)."""
+        if self.contains_point(x, y):
+            return (x, y)
+        cx, cy = self.vertices.mean(axis=0)  # inside a convex fence
+        lo, hi = 0.0, 1.0  # fraction of the way to the centre: hi inside, lo not
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if self.contains_point(x + mid * (cx - x), y + mid * (cy - y)):
+                hi = mid
+            else:
+                lo = mid
+        return (float(x + hi * (cx - x)), float(y + hi * (cy - y)))
+
     def __post_init__(self) -> None:
         rows = tuple(zip(self.normals[:, 0].tolist(), self.normals[:, 1].tolist(),
                          self.offsets.tolist(), strict=True))

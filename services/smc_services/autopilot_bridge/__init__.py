@@ -80,7 +80,6 @@ class AutopilotBridge(Service):
         self.attitude: tuple[float, float] = (0.0, 0.0)  # yaw, yaw rate (NED)
         self.phase = "preflight"  # -> streaming -> engaged -> returning
         self.stream_since: float | None = None
-        self.acks: dict[int, int] = {}  # command -> last result
         self._said_preflight = ""
         self._since: float | None = None  # wall time pre-flight checks first failed
         self._others: set[tuple[int, int]] = set()  # other autopilots heard (ignored)
@@ -225,22 +224,10 @@ class AutopilotBridge(Service):
             return sp.track(self.frame, self.origin, *sample[:2], self.cmd.z, *sample[2:])
         x, y, _, heading = self._mission_position()
         if self._hold is None:
-            self._hold = self._inside(x, y)
+            self._hold = self.ctx.gates.fence.pulled_in(x, y)
             self.ctx.log.info("vehicle %d: no fresh command: holding at (%.1f, %.1f)",
                               self.ctx.ident, *self._hold)
         return sp.hold(self.frame, self.origin, *self._hold, self.z_layer, heading)
-
-    def _inside(self, x: float, y: float) -> tuple[float, float]:
-        """(x, y), or the fence's nearest point towards its centre if (x, y) is outside."""
-        fence = self.ctx.gates.fence
-        if fence.contains_point(x, y):
-            return (x, y)
-        cx, cy = np.mean(fence.vertices, axis=0)
-        for f in np.linspace(0.1, 1.0, 10):
-            px, py = x + f * (cx - x), y + f * (cy - y)
-            if fence.contains_point(px, py):
-                return (float(px), float(py))
-        return (float(cx), float(cy))
 
     def _command(self, command: int, *params: float) -> None:
         p = list(params) + [0.0] * (7 - len(params))
@@ -323,7 +310,6 @@ class AutopilotBridge(Service):
         self.report(f"fence {self.fence.state}")
 
     def _on_command_ack(self, m) -> None:
-        self.acks[m.command] = m.result
         name, result = _name(m.command), _result(m.result)
         if m.result in ACCEPTED:
             self.ctx.log.info("vehicle %d: %s: %s", self.ctx.ident, name, result)

@@ -257,17 +257,7 @@ class VehicleSim(Service):
     def _inside(self, x: float, y: float) -> tuple[float, float]:
         """Where to loiter from (x, y): there, or if that is too near the fence or beyond
         it, the nearest point towards the fence's centre that is not."""
-        if self.inner.contains_point(x, y):
-            return (x, y)
-        cx, cy = self.fence.vertices.mean(axis=0)  # inside a convex fence
-        lo, hi = 0.0, 1.0  # fraction of the way to the centre: hi inside, lo not
-        for _ in range(40):
-            mid = 0.5 * (lo + hi)
-            if self.inner.contains_point(x + mid * (cx - x), y + mid * (cy - y)):
-                hi = mid
-            else:
-                lo = mid
-        return (float(x + hi * (cx - x)), float(y + hi * (cy - y)))
+        return self.inner.pulled_in(x, y)  # the inner fence keeps the fence's vertices
 
 
 def _inradius(fence) -> float:
