@@ -91,3 +91,9 @@ def test_smc_start_without_a_config_or_a_router(tmp_path):
     down = smc("start", "--scenario", "bimodal", "--zenoh", str(cfg), "--mission", "m")
     assert down.returncode == 3, down.stderr
     assert "no Zenoh session" in down.stderr and "Traceback" not in down.stderr
+
+
+def test_smc_service_runs_the_mavlink_simulator_too_and_says_what_it_lacks():
+    one_line_error(smc("service", "mavlink-sim", "--scenario", "bimodal", "--mavlink",
+                       "udpout:127.0.0.1:9"), "[region] origin")
+    assert smc("service", "coordinator", "--help").returncode == 0

@@ -1,5 +1,6 @@
 """Entry point: `python -m smc_services.mavlink_sim --id N --scenario S --mavlink URL
-[--speed F]`: one simulated PX4 vehicle on a MAVLink link, until SIGINT or SIGTERM.
+[--speed F]` (also `smc service mavlink-sim ...`): one simulated PX4 vehicle on a MAVLink
+link, until SIGINT or SIGTERM.
 Bad input (a flag, the scenario, no [region] origin, a URL) is one line and exit code 2."""
 
 from __future__ import annotations
@@ -11,7 +12,6 @@ import signal
 import sys
 
 from smc import scenario as scenarios
-from smc.mission import Mission
 
 PROG = "mavlink-sim"
 
@@ -19,6 +19,11 @@ PROG = "mavlink-sim"
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m smc_services.mavlink_sim",
                                 description="A simulated PX4 vehicle behind MAVLink 2.")
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--id", type=int, default=0, help="vehicle id in the scenario (system id "
                    "is id + 1)")
     p.add_argument("--scenario", required=True, help="scenario file or shipped name")
@@ -26,7 +31,10 @@ def main(argv=None) -> int:
                    "a ground station), udpin:HOST:PORT, tcpin:, tcp:; or udpin://HOST:PORT")
     p.add_argument("--speed", type=float, default=1.0, help="x real time (default 1)")
     p.add_argument("--log-level", default="INFO")
-    args = p.parse_args(argv)
+
+
+def run(args) -> int:
+    """Fly until SIGINT or SIGTERM; 0, or 2 for bad input (one line)."""
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format=f"%(asctime)s {PROG}-{args.id} %(levelname)s %(message)s")
     try:
@@ -50,6 +58,7 @@ def main(argv=None) -> int:
 def _build(args):
     """The simulator, or ValueError naming the input at fault."""
     from smc import frames
+    from smc.mission import Mission
     from smc_services.mavlink_sim import MavlinkSim
     from smc_services.mavlink_sim.link import Link
 

@@ -120,11 +120,17 @@ def _parser() -> argparse.ArgumentParser:
     bc.add_argument("--quiet", action="store_true")
     bc.set_defaults(func=_cmd_evaluate_coverage)
 
-    sv = sub.add_parser("service", help="run one service over Zenoh")
-    sv.add_argument("name", choices=roles.SERVICES)
+    sv = sub.add_parser("service", help="run one service over Zenoh (or mavlink-sim, a "
+                        "simulated PX4 on a MAVLink link)")
+    svs = sv.add_subparsers(dest="name", required=True, metavar="NAME")
     from smc.launch.node import add_arguments
+    from smc_services.mavlink_sim import __main__ as mavlink_sim
 
-    add_arguments(sv)
+    for name in roles.SERVICES:
+        add_arguments(svs.add_parser(name, help=f"the {name} service"))
+    svs.add_parser("mavlink-sim", help="a simulated PX4 vehicle behind MAVLink 2 (no "
+                   "Zenoh)").set_defaults(func=mavlink_sim.run)
+    mavlink_sim.add_arguments(svs.choices["mavlink-sim"])
     sv.set_defaults(func=_cmd_service)
 
     ls = sub.add_parser("scenarios", help="list the shipped scenarios")
