@@ -333,3 +333,22 @@ def test_a_refused_fence_keeps_the_vehicle_on_the_ground(rig):
     assert mavlink.MAV_CMD_COMPONENT_ARM_DISARM not in link.commands()
     assert "fence not uploaded (refused: MAV_MISSION_NO_SPACE)" in b.preflight(b.wall())
     assert b.ctx.rejections.by_reason() == {"MISSION_ACK: refused: MAV_MISSION_NO_SPACE": 1}
+
+
+def test_without_a_local_position_the_gps_one_is_used(rig):
+    sim, b, link, run, states, *_ = rig
+    lat, lon, alt = pymap3d.ned2geodetic(30.0, -10.0, -25.0, *HOME)
+    link.feed(mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_HELICOPTER, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 3, 3))
+    link.feed(mavlink.MAVLink_home_position_message(
+        int(HOME[0] * 1e7), int(HOME[1] * 1e7), int(HOME[2] * 1e3), 0, 0, 0, [1, 0, 0, 0],
+        0, 0, 0))
+    link.feed(mavlink.MAVLink_global_position_int_message(
+        0, round(lat * 1e7), round(lon * 1e7), round(alt * 1e3), 25000, 150, -50, 0, 0))
+    run(0.5)
+    n, e, d, vn, ve, vd = b.position
+    assert np.allclose((n, e, d), (30.0, -10.0, -25.0), atol=0.02)  # degE7, mm of the wire
+    assert (vn, ve, vd) == (1.5, -0.5, 0.0)
+    telemetry(link, n=1.0, e=2.0, d=-3.0)  # a local position again: it wins
+    run(1.0)
+    assert b.position[:3] == (1.0, 2.0, -3.0)

@@ -116,16 +116,20 @@ class MissionFrame:
 
     def to_ned(self, x, y, z, about: Geodetic):
         """Mission -> north, east, down (metres) about another origin (an autopilot's)."""
-        import pymap3d
-
-        lat, lon, alt = self.to_geodetic(x, y, z)
-        return pymap3d.geodetic2ned(lat, lon, alt, about.lat, about.lon, about.alt)
+        return ned_of(*self.to_geodetic(x, y, z), about)
 
     def from_ned(self, n, e, d, about: Geodetic):
         import pymap3d
 
         return self.from_geodetic(*pymap3d.ned2geodetic(n, e, d, about.lat, about.lon,
                                                          about.alt))
+
+
+def ned_of(lat, lon, alt, about: Geodetic):
+    """Geodetic -> north, east, down (metres) about `about`."""
+    import pymap3d
+
+    return pymap3d.geodetic2ned(lat, lon, alt, about.lat, about.lon, about.alt)
 
 
 def wrap(angle):

@@ -10,7 +10,7 @@ MAVLink 2 (pymavlink), in place of the vehicle simulator (paper sec. III).
                                                  setpoint_rate (position; velocity and
                                                  acceleration as feed-forward; yaw, yaw
                                                  rate); COMMAND_LONG: set mode, arm, RTL
-    MAVLink in  HEARTBEAT, LOCAL_POSITION_NED, ATTITUDE,
+    MAVLink in  HEARTBEAT, LOCAL_POSITION_NED (or GLOBAL_POSITION_INT without it), ATTITUDE,
                 HOME_POSITION / GPS_GLOBAL_ORIGIN, GPS_RAW_INT, SYS_STATUS /
                 BATTERY_STATUS, COMMAND_ACK,
                 MISSION_REQUEST_INT / MISSION_ACK (the fence's upload)
@@ -77,6 +77,7 @@ class AutopilotBridge(Service):
         self.gps_fix = 0
         self.battery: float | None = None
         self.position: tuple[float, float, float, float, float, float] | None = None
+        self._local_at = -math.inf  # wall time of the last LOCAL_POSITION_NED
         self.attitude: tuple[float, float] = (0.0, 0.0)  # yaw, yaw rate (NED)
         self.phase = "preflight"  # -> streaming -> engaged -> returning
         self.stream_since: float | None = None
@@ -268,7 +269,17 @@ class AutopilotBridge(Service):
     def _on_local_position_ned(self, m) -> None:
         vals = (m.x, m.y, m.z, m.vx, m.vy, m.vz)
         if all(math.isfinite(v) for v in vals):
-            self.position = vals
+            self.position, self._local_at = vals, self.wall()
+
+    def _on_global_position_int(self, m) -> None:
+        """The position from GPS, NED about the origin, while no local one comes (1 s)."""
+        if self.origin is None or self.wall() - self._local_at < 1.0:
+            return
+        lat, lon, alt = m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3
+        if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+            return
+        n, e, d = frames.ned_of(lat, lon, alt, self.origin)
+        self.position = (float(n), float(e), float(d), m.vx / 100, m.vy / 100, m.vz / 100)
 
     def _on_attitude(self, m) -> None:
         if math.isfinite(m.yaw) and math.isfinite(m.yawspeed):
