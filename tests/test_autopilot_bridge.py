@@ -172,6 +172,18 @@ def test_ardupilot_is_put_in_guided_armed_and_told_to_take_off(rig):
     assert cmds[2][10] == pytest.approx(b.z_layer * 0.3048)  # param7: metres above home
 
 
+def test_a_command_older_than_the_one_in_effect_is_dropped_and_counted(rig):
+    sim, b, link, run, _, station, keys = rig
+    telemetry(link, armed=True, custom=PX4_OFFBOARD)
+    run(3.0)
+    station.publish(keys.command(1), command(3.0))
+    station.publish(keys.command(1), command(2.5, x0=10.0))  # reordered on the way
+    run(3.5)
+    assert b.last_issued == 3.0
+    assert b.ctx.rejections.by_reason() == {
+        "TrajectoryCommand: older than the command in effect": 1}
+
+
 def test_a_tracking_setpoint_is_the_command_in_the_autopilots_ned(rig):
     sim, b, link, run, _, station, keys = rig
     telemetry(link, armed=True, custom=PX4_OFFBOARD)

@@ -217,6 +217,18 @@ def test_a_command_already_over_never_replaces_the_active_one():
     assert states[-1].mode == "tracking"
 
 
+def test_a_command_older_than_the_one_in_effect_is_dropped_and_counted():
+    """A reordering network: the command issued at 9.6 s comes after the one of 10 s."""
+    sim, vs, ground, gclock, keys, truth, states = one_vehicle()
+    sim.run_until(10.0)
+    ground.publish(keys.command(0), line_command(10.0, 100.0, 20.0, seq=2))
+    ground.publish(keys.command(0), line_command(9.6, 40.0, 60.0, seq=1))
+    sim.run_until(12.0)
+    assert vs.ctx.rejections.by_reason() == {
+        "TrajectoryCommand: older than the command in effect": 1}
+    assert vs.last_issued == 10.0
+
+
 def test_the_sensor_looks_where_the_vehicle_is_believed_to_be_without_a_simulator():
     """A real autopilot's vehicle has no TruePose: the camera looks at the estimate."""
     from smc.messages import Look

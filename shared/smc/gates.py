@@ -32,6 +32,7 @@ TOO_FAST = "faster than the airframe"
 TOO_SHARP = "turning faster than the airframe"
 STALE = "too old"
 LEAVES_FENCE = "would leave the fence"
+SUPERSEDED = "older than the command in effect"  # a reordering network (the vehicle's check)
 
 
 @dataclass(frozen=True)

@@ -36,7 +36,7 @@ import time
 
 import numpy as np
 
-from smc import frames
+from smc import frames, gates
 from smc.messages import AutopilotReport, TrajectoryCommand, VehicleState
 from smc.runtime.service import Context, Service
 from smc_services.autopilot_bridge import setpoints as sp
@@ -140,8 +140,9 @@ class AutopilotBridge(Service):
         if cmd.vehicle != self.ctx.ident:
             self.ctx.rejections("TrajectoryCommand", key, "for another vehicle")
             return
-        if cmd.issued <= self.last_issued:
-            return  # older than the one in effect (reordered)
+        if cmd.issued <= self.last_issued:  # older than the one in effect (reordered)
+            self.ctx.rejections("TrajectoryCommand", key, gates.SUPERSEDED)
+            return
         self.cmd, self.last_issued, self.last_rx = cmd, cmd.issued, self.ctx.clock.now()
         self._hold = None
         if self.phase == "engaged":

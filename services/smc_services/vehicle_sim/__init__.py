@@ -28,6 +28,7 @@ from collections import deque
 import numpy as np
 
 from smc import autopilot as ap
+from smc import gates
 from smc.messages import TrajectoryCommand, TruePose, VehicleState
 from smc.runtime import checkpoint
 from smc.runtime.service import Context, Service
@@ -67,7 +68,6 @@ class VehicleSim(Service):
         self.active = None
         self.last_rx: float | None = None
         self.last_issued = -1.0
-        self.rejected = 0
         self._empty = np.zeros(2)
         self._truth_key, self._state_key = ctx.keys.truth(i), ctx.keys.state(i)
         self._saved_t = -math.inf
@@ -108,7 +108,7 @@ class VehicleSim(Service):
         if cmd.issued <= self.last_issued:
             # older than one we have (a reordering network): it never replaces the command
             # in effect (the gate turned away those stamped in the future, which would latch)
-            self.rejected += 1
+            self.ctx.rejections("TrajectoryCommand", key, gates.SUPERSEDED)
             return
         self.last_issued = cmd.issued
         ref = ap.command_reference(cmd.t, cmd.x, cmd.y, cmd.heading, cmd.speed, cmd.turn_rate)
