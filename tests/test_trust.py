@@ -212,3 +212,20 @@ def test_forged_states_kept_as_evidence_are_no_part_of_the_exported_track():
     a = tracks.by_vehicle[1]
     assert a[:, 0].max() <= END and a[:, 1].min() > -1000.0
     assert len(a) >= 0.95 * END * SC.vehicle_sim.state_rate
+
+
+def test_a_forged_autopilot_report_never_reaches_the_mission_status():
+    """On vehicle 1's key, one claiming to be vehicle 0's, and one stamped in the future."""
+    from smc.messages import AutopilotReport
+
+    def attack(bus, keys, now):
+        for vehicle, t in ((0, now), (1, now + 1e6)):
+            bus.publish(keys.autopilot(1), AutopilotReport(
+                vehicle=vehicle, t=t, mode="offboard", armed=True, phase="engaged",
+                last="forged"))
+
+    m, sm = flown(attack)
+    coord = sm.nodes[("coordinator", 0)].service
+    assert coord.ctx.rejections.by_reason() == {
+        "AutopilotReport: for another vehicle": 200, f"AutopilotReport: {gates.FUTURE}": 200}
+    assert not any(s.autopilots for s in status(sm))
