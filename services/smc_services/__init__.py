@@ -1,6 +1,7 @@
 """The smc-search services, one package each: vehicle_sim (or autopilot_bridge, to a real
 autopilot over MAVLink), atr_sensor, fusion, coordinator, recorder; and mavlink_sim, no
-service of the bus but a simulated PX4 for the bridge to fly. Each is runnable alone
+service of the bus but a simulated PX4 for the bridge to fly; viewer, the live view in
+Foxglove, started when asked for. Each is runnable alone
 (`smc service NAME ...`, `python -m smc_services.NAME` or its own console entry point);
 smc.runtime.roles lists them."""
 

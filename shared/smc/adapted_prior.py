@@ -76,3 +76,21 @@ def adapted(mu0: np.ndarray, w0: float, components: list[tuple[float, np.ndarray
     if mass <= 0:
         return mu0
     return total / mass
+
+
+def of_tracks(basis: Basis, region: Region, grid: Grid, mu0: np.ndarray, w0: float,
+              tracks) -> tuple[np.ndarray, list[tuple[int, str]]]:
+    """mu_t of eq. 28 from fusion's tracks (TargetBelief: x, y, cov, weight), and the
+    (track, reason) of each left out because its covariance is no Gaussian's."""
+    comps, bad = [], []
+    for b in tracks:
+        if b.weight <= 0:
+            continue
+        cov = np.array([[b.cov[0], b.cov[1]], [b.cov[1], b.cov[2]]])
+        try:
+            np.linalg.cholesky(cov)  # a Gaussian needs a positive-definite covariance
+            comps.append((b.weight, gaussian_coefficients(basis, region, (b.x, b.y), cov,
+                                                          grid)))
+        except (np.linalg.LinAlgError, ValueError) as e:
+            bad.append((b.track, str(e)))
+    return adapted(mu0, w0, comps), bad

@@ -39,7 +39,7 @@ import dataclasses
 
 import numpy as np
 
-from smc.adapted_prior import adapted, gaussian_coefficients
+from smc.adapted_prior import of_tracks
 from smc.coverage import MAX_SAMPLE_GAP, CoverageState
 from smc.messages import (
     AutopilotReport,
@@ -182,21 +182,14 @@ class Coordinator(Service):
         if not self.search.adapt or self.strategy != "smc":
             return
         m = self.ctx.mission
-        comps = []
-        for b in self.beliefs.tracks:
-            if b.weight <= 0:
-                continue
-            cov = np.array([[b.cov[0], b.cov[1]], [b.cov[1], b.cov[2]]])
-            try:
-                np.linalg.cholesky(cov)  # a Gaussian needs a positive-definite covariance
-                comps.append((b.weight, gaussian_coefficients(m.basis, m.region, (b.x, b.y),
-                                                              cov, m.grid)))
-            except (np.linalg.LinAlgError, ValueError) as e:
-                self._bad_beliefs += 1
-                if self._bad_beliefs == 1:
-                    self.ctx.log.warning("track %d left out of the prior: %s (further ones "
-                                         "only counted)", b.track, e)
-        self.coverage.set_prior(adapted(self.mu0, self.search.w0, comps))
+        mu, bad = of_tracks(m.basis, m.region, m.grid, self.mu0, self.search.w0,
+                            self.beliefs.tracks)
+        for track, reason in bad:
+            self._bad_beliefs += 1
+            if self._bad_beliefs == 1:
+                self.ctx.log.warning("track %d left out of the prior: %s (further ones "
+                                     "only counted)", track, reason)
+        self.coverage.set_prior(mu)
 
     # -- replanning -------------------------------------------------------------------------
     def replan(self) -> None:

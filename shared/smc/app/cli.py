@@ -2,6 +2,7 @@
 
     smc sim SCENARIO [--vehicles N] [--duration S] [--seed N] [--model M] --out DIR [--ideal]
     smc run SCENARIO [--vehicles N] [--speed X] [--duration S] [--seed N] --out DIR [--secure]
+    smc sim|run ... --live [PORT]     (the mission live in Foxglove; sim paced to --speed)
     smc export LOG.mcap|DIR --out DIR
     smc start --scenario FILE --zenoh CONFIG --mission NAME [--speed X] [--duration S]
     smc stop --zenoh CONFIG --mission NAME [--timeout S]
@@ -56,6 +57,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="vehicle model of the planner (default: the scenario's)")
     s.add_argument("--ideal", action="store_true",
                    help="fly the planner's own model instead of the vehicle simulator")
+    s.add_argument("--speed", type=_speed, default=None,
+                   help="pace the simulation to this many mission seconds per wall second "
+                   "(default: as fast as it runs; with --live: 1)")
+    _live_arg(s)
     s.set_defaults(func=_lazy('sim'))
 
     r = sub.add_parser("run", help="every service as its own process over Zenoh")
@@ -70,6 +75,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--autopilot", choices=AUTOPILOTS, default="sim",
                    help="what flies the vehicles: the vehicle simulator (sim), or a "
                    "simulated PX4 per vehicle flown by an autopilot-bridge over MAVLink")
+    _live_arg(r)
     r.set_defaults(func=_lazy('run'))
 
     e = sub.add_parser("export", help="the CSV files and figures of an MCAP mission log")
@@ -149,6 +155,17 @@ def _mission_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--strategy", choices=scenarios.STRATEGIES,
                    help="how the coordinator steers (default: the scenario's)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _live_arg(p: argparse.ArgumentParser) -> None:
+    from smc.launch.node import tcp_port
+
+    p.add_argument("--live", nargs="?", type=tcp_port, const=LIVE_PORT, default=None,
+                   metavar="PORT", help="serve the mission live to Foxglove (a viewer, "
+                   f"WebSocket on 127.0.0.1:PORT, default {LIVE_PORT}; 0: a free port)")
+
+
+LIVE_PORT = 8765  # Foxglove's own default
 
 
 def _folder(text: str) -> Path:

@@ -30,6 +30,14 @@ def sim(args) -> int:
     mission = Mission.from_scenario(sc, vehicles=args.vehicles,
                                     duration=duration_of(sc, args.duration),
                                     seed=args.seed, model=args.model)
+    live = getattr(args, "live", None)
+    if live is not None and not args.ideal:  # the port before anything is written
+        from smc_services.viewer.server import live_server
+
+        try:
+            live = live_server("127.0.0.1", live).port
+        except ValueError as e:
+            raise UsageError(str(e)) from None
     out = outdir.prepare(args.out, args.force)
     if mission.shared_layers:
         print(f"smc: warning: {mission.n_vehicles} vehicles do not fit the altitude band at "
@@ -39,7 +47,7 @@ def sim(args) -> int:
     if args.ideal:
         summary = _sim_ideal(mission, out, bar)
     else:
-        summary = _sim_services(mission, out, bar)
+        summary = _sim_services(mission, out, bar, live, getattr(args, "speed", None))
     wall = time.perf_counter() - wall
     bar.close()
     phi = summary["phi"]
@@ -54,18 +62,32 @@ def sim(args) -> int:
     return 0
 
 
-def _sim_services(mission, out: Path, bar) -> dict:
+def _sim_services(mission, out: Path, bar, live: int | None = None,
+                  speed: float | None = None) -> dict:
+    """The services in one process; `live`: with a viewer on that port, paced to `speed`
+    (default real time) for it to be watched."""
     from smc.app.export import write_outputs
     from smc.app.simulated import build
 
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(name)s %(levelname)s %(message)s")
-    sm = build(mission)
-    sm.run_until(mission.duration, progress=lambda t: bar.update(round(t) - bar.n), step=10.0)
+    sm = build(mission, viewer=None if live is None else {"port": live})
+    if live is not None:
+        _say_live(live)
+        sm.sim.pace(speed or 1.0)
+    elif speed is not None:
+        sm.sim.pace(speed)
+    sm.run_until(mission.duration, progress=lambda t: bar.update(round(t) - bar.n),
+                 step=10.0 if live is None and speed is None else 0.5)
     sm.stop()
     title = f"{mission.scenario.name}: {mission.n_vehicles} x {mission.model.label}, " \
             f"{mission.duration:g} s (sim)"
     return write_outputs(sm.sink.messages, mission, out, title=title)
+
+
+def _say_live(port: int) -> None:
+    print(f"smc: live view on ws://127.0.0.1:{port}: in Foxglove, Open connection > "
+          "Foxglove WebSocket (layout: deploy/foxglove/layout.json)", file=sys.stderr)
 
 
 def _sim_ideal(mission, out: Path, bar) -> dict:
@@ -201,12 +223,18 @@ def run(args) -> int:
     def warn(w) -> None:  # said as it begins, above the progress bar
         bar.write(f"smc: warning: {w}", file=sys.stderr)
 
+    live = getattr(args, "live", None)
+    if live:
+        _say_live(live)
+    elif live == 0:
+        print(f"smc: live view on a free port: see {out}/logs/viewer.log", file=sys.stderr)
     wall = time.perf_counter()
     try:
         launch = launcher.run(sc, out, vehicles=args.vehicles, speed=args.speed,
                               duration=duration, seed=args.seed, mission=mission_name,
                               progress=progress, stop_event=stop, strategy=args.strategy,
-                              secure=args.secure, warn=warn, autopilot=args.autopilot)
+                              secure=args.secure, warn=warn, autopilot=args.autopilot,
+                              live=live)
     except launcher.LaunchError as e:
         bar.close()
         print(f"smc: error: {e}", file=sys.stderr)

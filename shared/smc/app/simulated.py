@@ -135,10 +135,11 @@ class SimulatedMission:
 
 
 def build(mission: Mission, mission_name: str = "sim", faults: Iterable[Fault] = (),
-          checkpoints: bool | None = None) -> SimulatedMission:
+          checkpoints: bool | None = None, viewer: dict | None = None) -> SimulatedMission:
     """Every service of the mission, started at mission time 0, and the faults scheduled.
     `checkpoints` (default: only when there are faults) gives every service its
-    checkpoint in memory."""
+    checkpoint in memory. `viewer`: the options of a viewer service (its port) to add,
+    the live view; pace the simulation (`sim.pace`) for it to be watched."""
     faults = list(faults)
     if checkpoints is None:
         checkpoints = bool(faults)
@@ -146,8 +147,10 @@ def build(mission: Mission, mission_name: str = "sim", faults: Iterable[Fault] =
     sim = Simulation(mission.seed, delay=net.delay, jitter=net.jitter, loss=net.loss)
     sm = SimulatedMission(mission, sim, Keys(mission_name),
                           checkpoints={} if checkpoints else None, sink=MemorySink())
-    for role, ident in roles.services(mission.n_vehicles):
-        sm.add(role, ident, **({"sink": sm.sink} if role == "recorder" else {}))
+    optional = ("viewer",) if viewer is not None else ()
+    for role, ident in roles.services(mission.n_vehicles, optional=optional):
+        sm.add(role, ident, **({"sink": sm.sink} if role == "recorder" else
+                               viewer if role == "viewer" else {}))
     sm.start()
     sm.schedule(faults)
     return sm

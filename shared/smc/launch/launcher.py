@@ -63,7 +63,7 @@ class ProcessMission:
                  speed: float = 1.0, duration: float | None = None, seed: int | None = None,
                  mission: str = "default", env: dict | None = None,
                  strategy: str | None = None, secure: bool = False, checkpoints: bool = True,
-                 autopilot: str = "sim"):
+                 autopilot: str = "sim", live: int | None = None):
         out.mkdir(parents=True, exist_ok=True)
         eff = scenarios.effective(sc, vehicles=vehicles, seed=seed, strategy=strategy)
         if autopilot == "mavlink":
@@ -73,7 +73,7 @@ class ProcessMission:
         self.scenario = eff
         self.launch = Launch(out, scenario_path, mission, eff.vehicles.count, speed,
                              duration if duration is not None else eff.mission.duration,
-                             checkpoints=checkpoints, autopilot=autopilot)
+                             checkpoints=checkpoints, autopilot=autopilot, live=live)
         roles.services(0, autopilot)  # a clear error for an unknown one
         # flown through MAVLink: one simulated PX4 per vehicle on a UDP port of its own,
         # sending to its bridge as PX4 sends to a companion computer
@@ -95,7 +95,8 @@ class ProcessMission:
             # all secrets under out/secure (mode 0600), none in a log or on a command line.
             try:
                 sec = self.security = security.make_profile(
-                    out / "secure", mission, eff.vehicles.count, autopilot=autopilot)
+                    out / "secure", mission, eff.vehicles.count, autopilot=autopilot,
+                    optional=self.launch.optional)
             except (OSError, RuntimeError) as e:  # make_profile left nothing behind
                 raise LaunchError(f"cannot make the secure profile in {out / 'secure'}: "
                                   f"{e}") from None
@@ -259,7 +260,7 @@ def run(sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None, speed
         duration: float | None = None, seed: int | None = None, mission: str = "default",
         progress=None, stop_event: threading.Event | None = None,
         strategy: str | None = None, secure: bool = False, warn=None,
-        autopilot: str = "sim") -> Launch:
+        autopilot: str = "sim", live: int | None = None) -> Launch:
     """Run a whole mission over Zenoh; returns when it is over (or stop_event is set).
 
     progress(t, status) is called as the mission goes, warn(warning) for each named
@@ -268,6 +269,7 @@ def run(sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None, speed
     links, per-service users and the router's access control, with certificates made for
     this run (security.py). autopilot "mavlink": each vehicle a simulated PX4
     (mavlink-sim) flown by an autopilot-bridge over UDP on loopback, not vehicle-sim.
+    live: a viewer process serving the mission to Foxglove on that port (0: a free one).
     No checkpoints: a dead service ends this run, so they would never be read, and each
     costs a file replace (~0.25 ms here, ten per mission second with 4 vehicles: at x50 the
     services fell behind). ProcessMission (tests) and deployments (deploy/smc.env) keep them.
@@ -275,7 +277,7 @@ def run(sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None, speed
     stop_event = stop_event or threading.Event()
     with ProcessMission(sc, out, vehicles=vehicles, speed=speed, duration=duration, seed=seed,
                  mission=mission, strategy=strategy, secure=secure, checkpoints=False,
-                 autopilot=autopilot) as m:
+                 autopilot=autopilot, live=live) as m:
         if m.bring_up(stop_event=stop_event):
             m.watch_run()
             m.start_mission()

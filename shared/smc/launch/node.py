@@ -62,6 +62,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "serial:///dev/ttyUSB0:57600")
     p.add_argument("--state", help="folder for this service's checkpoints, restored when it "
                    "is restarted during the same mission (e.g. /var/lib/smc/state)")
+    p.add_argument("--port", type=tcp_port, default=None, help="viewer: the Foxglove WebSocket "
+                   "port (default 8765; 0: a free one, said in its log)")
+    p.add_argument("--host", default=None, help="viewer: the address to serve on (default "
+                   "127.0.0.1; 0.0.0.0 for every interface)")
 
 
 def main(service: type[Service], argv: list[str] | None = None) -> int:
@@ -284,9 +288,11 @@ class _MissionClock(zb.WallClock):
 
 def _options(args, first_run: bool) -> dict:
     """The service-specific options of a run (the recorder's log and its bounds, the
-    bridge's MAVLink link)."""
+    bridge's MAVLink link, the viewer's address)."""
     if getattr(args, "mavlink", None):
         return {"mavlink": args.mavlink}
+    if getattr(args, "port", None) is not None or getattr(args, "host", None):
+        return {k: v for k, v in (("port", args.port), ("host", args.host)) if v is not None}
     if not args.log:
         return {}
     options = {"path": args.log, "first_run": first_run}
@@ -294,6 +300,16 @@ def _options(args, first_run: bool) -> dict:
         if getattr(args, name, None) is not None:
             options[name] = getattr(args, name)
     return options
+
+
+def tcp_port(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a TCP port 0..65535, got {text}")
+    return v
 
 
 def _megabytes(text: str) -> float:

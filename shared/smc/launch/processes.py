@@ -54,6 +54,12 @@ class Launch:
     warnings: list = field(default_factory=list)  # what the watch said during the run
     autopilot: str = "sim"  # what flies the vehicles (roles.AUTOPILOTS)
     mavlink: dict[int, str] = field(default_factory=dict)  # vehicle -> its bridge's link
+    live: int | None = None  # the viewer's Foxglove port (0: a free one); None: no viewer
+
+    @property
+    def optional(self) -> tuple[str, ...]:
+        """The optional roles this mission runs (roles.Role.optional)."""
+        return ("viewer",) if self.live is not None else ()
 
     @property
     def log_dir(self) -> Path:
@@ -69,7 +75,7 @@ class Launch:
         return self.out / "state"
 
     def expected(self) -> list[tuple[str, int]]:
-        return roles.services(self.n_vehicles, self.autopilot)
+        return roles.services(self.n_vehicles, self.autopilot, self.optional)
 
     # -- processes ---------------------------------------------------------------------------
     def spawn(self, name: str, argv: list[str], role: str = "", ident: int = 0,
@@ -103,6 +109,8 @@ class Launch:
             argv += ["--mavlink", self.mavlink[ident]]
         if role == "recorder":  # a restart (respawn) adds a segment to this log
             argv += ["--log", str(self.mcap)]
+        if role == "viewer":
+            argv += ["--port", str(self.live)]
         return self.spawn(name, argv, role, ident)
 
     def respawn(self, name: str) -> Proc:

@@ -54,9 +54,11 @@ DELIVER = ["put", "delete", "reply", "liveliness_token"]  # every service may re
 EC_KEY = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]  # P-256
 
 
-def service_users(n_vehicles: int, autopilot: str = "sim") -> list[str]:
+def service_users(n_vehicles: int, autopilot: str = "sim",
+                  optional: tuple[str, ...] = ()) -> list[str]:
     """The Zenoh user of every process of a mission: its process name (smc.runtime.roles)."""
-    return [roles.process_name(r, i) for r, i in roles.processes(n_vehicles, autopilot)]
+    return [roles.process_name(r, i)
+            for r, i in roles.processes(n_vehicles, autopilot, optional)]
 
 
 def writes(keys: Keys, role: str, ident: int = 0) -> dict[str, list[str]]:
@@ -68,19 +70,20 @@ def writes(keys: Keys, role: str, ident: int = 0) -> dict[str, list[str]]:
             if v}
 
 
-def access_control(mission: str, n_vehicles: int, autopilot: str = "sim") -> dict:
+def access_control(mission: str, n_vehicles: int, autopilot: str = "sim",
+                   optional: tuple[str, ...] = ()) -> dict:
     """The router's `access_control` block for one mission of n_vehicles (module doc)."""
     keys = Keys(mission)
     rules = [
         _rule("meet", MEET, ["**"], ["ingress", "egress"]),
         _rule("deliver", DELIVER, ["**"], ["egress"]),
     ]
-    users = service_users(n_vehicles, autopilot)
+    users = service_users(n_vehicles, autopilot, optional)
     # a subject per service: its user name AND its certificate's CN (Zenoh ANDs the
     # properties of a subject), so a password without the key, or the reverse, is no one
     subjects = [{"id": u, "usernames": [u], "cert_common_names": [u]} for u in users]
     policies = [{"id": "services", "rules": ["meet", "deliver"], "subjects": users}]
-    for role, ident in roles.processes(n_vehicles, autopilot):
+    for role, ident in roles.processes(n_vehicles, autopilot, optional):
         user, ids = roles.process_name(role, ident), []
         for kind, key_exprs in writes(keys, role, ident).items():
             messages = ["put", "delete"] if kind == "put" else [kind]
@@ -119,6 +122,7 @@ class Profile:
     passwords: Path  # the router's usrpwd dictionary: `user:password` lines
     credentials: dict[str, str] = field(repr=False)  # user -> password
     autopilot: str = "sim"  # what flies the vehicles: their simulators, or bridges
+    optional: tuple[str, ...] = ()  # the optional roles it has users for (the viewer)
 
     def router_extra(self) -> dict:
         return {
@@ -129,7 +133,8 @@ class Profile:
                                  "enable_mtls": True}},  # a client must show a cert of the CA
                 "auth": {"usrpwd": {"dictionary_file": str(self.passwords)}},
             },
-            "access_control": access_control(self.mission, self.n_vehicles, self.autopilot),
+            "access_control": access_control(self.mission, self.n_vehicles, self.autopilot,
+                                             self.optional),
         }
 
     def client_extra(self, user: str | None) -> dict:
@@ -151,7 +156,8 @@ class Profile:
 
 def make_profile(dir: Path, mission: str, n_vehicles: int,
                  hosts: tuple[str, ...] = ("127.0.0.1", "localhost"),
-                 days: int = 7, autopilot: str = "sim") -> Profile:
+                 days: int = 7, autopilot: str = "sim",
+                 optional: tuple[str, ...] = ()) -> Profile:
     """CA, router certificate for `hosts`, a certificate and a random password per
     service, the router's password file: everything a secure mission needs, under dir.
     If any of it fails, what this call wrote is removed (a half profile, or a CA key
@@ -159,7 +165,7 @@ def make_profile(dir: Path, mission: str, n_vehicles: int,
     Keys(mission)  # a clear error for a bad mission name
     dir = Path(dir).resolve()  # configs name files by absolute path
     new = not dir.exists()
-    users = service_users(n_vehicles, autopilot)
+    users = service_users(n_vehicles, autopilot, optional)
     passwords = dir / "passwords"
     try:
         _private_dir(dir)
@@ -171,7 +177,8 @@ def make_profile(dir: Path, mission: str, n_vehicles: int,
         if new:
             shutil.rmtree(dir, ignore_errors=True)
         raise
-    return Profile(dir, mission, n_vehicles, certs, passwords, credentials, autopilot)
+    return Profile(dir, mission, n_vehicles, certs, passwords, credentials, autopilot,
+                   optional)
 
 
 def make_certificates(dir: Path, hosts: tuple[str, ...] = ("127.0.0.1", "localhost"),
@@ -303,11 +310,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--days", type=int, default=365, help="certificate validity")
     p.add_argument("--autopilot", choices=roles.AUTOPILOTS, default="sim",
                    help="what flies the vehicles: their simulators, or autopilot bridges")
+    p.add_argument("--viewer", action="store_true",
+                   help="a user for the viewer service too (the live view in Foxglove)")
     args = p.parse_args(argv)
     hosts = tuple(args.hosts or ["127.0.0.1"])
     try:
         profile = make_profile(args.dir, args.mission, args.vehicles, hosts, args.days,
-                               args.autopilot)
+                               args.autopilot, ("viewer",) if args.viewer else ())
         zenoh_dir = _private_dir(profile.dir / "zenoh")
         limits = rate_limits.downsampling(scenarios.Scenario(name=args.mission),
                                           Keys(args.mission), args.vehicles, speed=1.0,

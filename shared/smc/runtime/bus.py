@@ -65,6 +65,13 @@ class Timer:
 class Clock(ABC):
     """Mission time in seconds, and timers in mission seconds."""
 
+    speed: float = 1.0  # mission seconds per wall second
+
+    def wall_of(self, t: float) -> float | None:
+        """The POSIX time of mission time t; None where mission time runs on no wall clock
+        (the seeded simulation, run as fast as it goes) or has not started."""
+        return None
+
     @abstractmethod
     def now(self) -> float: ...
 

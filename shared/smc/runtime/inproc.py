@@ -12,6 +12,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
+import time
 from collections import deque
 from collections.abc import Callable
 
@@ -41,6 +42,17 @@ class Simulation:
         self._queryables: list[tuple[str, Answer, InProcBus]] = []
         self.delivered = 0
         self.dropped = 0
+        # paced (a live view of `smc sim`): mission time t runs at wall_start + t / speed
+        self.wall_start: float | None = None
+        self.speed = 1.0
+
+    def pace(self, speed: float, wall_start: float | None = None) -> None:
+        """Run no event before its wall time (mission time t at wall_start + t / speed):
+        a simulation watched live. Unpaced (the default) it runs as fast as it can."""
+        if not speed > 0:
+            raise ValueError(f"speed: expected a positive factor, got {speed}")
+        self.speed = speed
+        self.wall_start = (time.time() - self.t / speed) if wall_start is None else wall_start
 
     # -- nodes -------------------------------------------------------------------------
     def node(self) -> tuple[InProcBus, SimClock]:
@@ -63,6 +75,8 @@ class Simulation:
             if now:
                 fn, args = now.popleft()
             elif heap and heap[0][0] <= t_end:
+                if self.wall_start is not None:
+                    _sleep_until(self.wall_start + heap[0][0] / self.speed)
                 t, _, fn, args = heapq.heappop(heap)
                 self.t = t
             else:
@@ -180,10 +194,23 @@ class InProcBus(Bus):
             self.sim._close(self)
 
 
+def _sleep_until(wall: float) -> None:
+    ahead = wall - time.time()
+    if ahead > 0:
+        time.sleep(ahead)
+
+
 class SimClock(Clock):
     def __init__(self, sim: Simulation):
         self.sim = sim
         self.closed = False
+
+    @property
+    def speed(self) -> float:
+        return self.sim.speed
+
+    def wall_of(self, t: float) -> float | None:
+        return None if self.sim.wall_start is None else self.sim.wall_start + t / self.sim.speed
 
     def close(self) -> None:
         """Stop every timer of this node (it crashed or exited)."""

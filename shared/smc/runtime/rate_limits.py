@@ -29,7 +29,7 @@ def nominal_rates(sc, keys: Keys, n_vehicles: int, autopilot: str = "sim") \
     for i in range(n_vehicles):
         rates[keys.state(i)] = rates[keys.truth(i)] = state_hz
         rates[keys.command(i)] = replan_hz
-    for role, ident in roles.services(n_vehicles, autopilot):
+    for role, ident in roles.services(n_vehicles, autopilot, roles.OPTIONAL):
         rates[keys.health(role, ident)] = 1.0 / HEALTH_PERIOD
     return rates
 

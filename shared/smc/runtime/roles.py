@@ -23,6 +23,7 @@ class Role:
     # a role that flies the vehicle, in missions flown that way only: "sim" (the vehicle
     # simulator) or "mavlink" (a bridge to an autopilot); None: in every mission
     autopilot: str | None = None
+    optional: bool = False  # in a mission only when asked for (the live view: --live)
 
 
 AUTOPILOTS = ("sim", "mavlink")  # how a mission's vehicles are flown
@@ -44,9 +45,12 @@ ROLES: tuple[Role, ...] = (
          "mavlink"),
     Role("atr-sensor", True, "smc_services.atr_sensor",
          lambda k, i: [k.look(i), k.health("atr-sensor", i)]),
+    Role("viewer", False, "smc_services.viewer", lambda k, i: [k.health("viewer", i)],
+         optional=True),
 )
 BY_NAME: dict[str, Role] = {r.name: r for r in ROLES}
 SERVICES: tuple[str, ...] = tuple(r.name for r in ROLES if r.module is not None)
+OPTIONAL: tuple[str, ...] = tuple(r.name for r in ROLES if r.optional)
 
 
 def role(name: str) -> Role:
@@ -62,21 +66,28 @@ def process_name(name: str, ident: int = 0) -> str:
     return f"{name}-{ident}" if role(name).per_vehicle else name
 
 
-def services(n_vehicles: int, autopilot: str = "sim") -> list[tuple[str, int]]:
+def services(n_vehicles: int, autopilot: str = "sim",
+             optional: tuple[str, ...] = ()) -> list[tuple[str, int]]:
     """(role, id) of every service process of a mission whose vehicles are flown by
-    `autopilot` (AUTOPILOTS), in the order they are built: the ground services, then each
-    vehicle's services in turn."""
+    `autopilot` (AUTOPILOTS), with the optional roles named in `optional`, in the order
+    they are built: the ground services, then each vehicle's services in turn."""
     if autopilot not in AUTOPILOTS:
         raise ValueError(f"autopilot {autopilot!r}: expected one of {', '.join(AUTOPILOTS)}")
-    mine = [r for r in ROLES if r.module is not None and r.autopilot in (None, autopilot)]
+    for name in optional:
+        if not role(name).optional:
+            raise ValueError(f"role {name!r} is not optional")
+    mine = [r for r in ROLES if r.module is not None and r.autopilot in (None, autopilot)
+            and (not r.optional or r.name in optional)]
     ground = [(r.name, 0) for r in mine if not r.per_vehicle]
     return ground + [(r.name, i) for i in range(n_vehicles) for r in mine if r.per_vehicle]
 
 
-def processes(n_vehicles: int, autopilot: str = "sim") -> list[tuple[str, int]]:
+def processes(n_vehicles: int, autopilot: str = "sim",
+              optional: tuple[str, ...] = ()) -> list[tuple[str, int]]:
     """(role, id) of every process that connects to the mission's router: the station and
     every service."""
-    return [(r.name, 0) for r in ROLES if r.module is None] + services(n_vehicles, autopilot)
+    return [(r.name, 0) for r in ROLES if r.module is None] + services(n_vehicles, autopilot,
+                                                                       optional)
 
 
 def flies(name: str) -> bool:

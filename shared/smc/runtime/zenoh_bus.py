@@ -104,6 +104,14 @@ def open_session(cfg, log: str = "error") -> zenoh.Session:
     return zenoh.open(cfg)
 
 
+def key_expr(text: str) -> str:
+    """`text` as a Zenoh key expression, or a ValueError saying what is wrong with it."""
+    try:
+        return str(zenoh.KeyExpr(text))
+    except zenoh.ZError as e:
+        raise ValueError(str(e).split(" at /", 1)[0]) from None
+
+
 def setting(cfg, path: str):
     """The value at `path` ("a/b/c") of a config (a zenoh.Config or a dict), None if unset."""
     if isinstance(cfg, dict):
@@ -198,8 +206,8 @@ class WallClock(Clock):
             return 0.0
         return max(0.0, (time.time() - self.wall_start) * self.speed)
 
-    def wall_of(self, t: float) -> float:
-        return self.wall_start + t / self.speed
+    def wall_of(self, t: float) -> float | None:
+        return None if self.wall_start is None else self.wall_start + t / self.speed
 
     def every(self, period: float, callback, *, first: float | None = None) -> Timer:
         if not period > 0:
@@ -271,6 +279,17 @@ class ZenohBus(Bus):
                 post(drain)
 
         self._declared.append(self.session.declare_subscriber(keyexpr, on_sample))
+
+    def subscribe_raw(self, keyexpr: str, handler: Callable[[str, bytes, float], None]) \
+            -> None:
+        """handler(key, payload, wall time of arrival) for every sample, undecoded, on the
+        loop: for tools that show the bus as it is (`smc topic`)."""
+        post = self.loop.post
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            post(handler, str(sample.key_expr), sample.payload.to_bytes(), time.time())
+
+        self._declared.append(self.session.declare_subscriber(key_expr(keyexpr), on_sample))
 
     @property
     def overflow(self) -> dict[str, int]:

@@ -1,0 +1,101 @@
+"""viewer: the mission live in Foxglove, over its WebSocket protocol (foxglove-sdk).
+
+    subscribes  smc/<m>/vehicle/*/state          VehicleState (each behind the gate its
+                smc/<m>/sim/vehicle/*/truth      TruePose      consumers apply, smc.gates:
+                smc/<m>/vehicle/*/command        TrajectoryCommand   what the mission acts
+                smc/<m>/sensor/*/look            Look                on, not what a forger
+                smc/<m>/fusion/targets           TargetBeliefs       says)
+                smc/<m>/coordinator/status       MissionStatus
+                smc/<m>/mission/start            MissionStart
+    publishes   smc/<m>/health/viewer/0          Health: what it turned away, once a second
+    serves      ws://HOST:PORT, Foxglove's WebSocket protocol (subprotocol foxglove.sdk.v1):
+                the topics of smc.view.scene.TOPICS in Foxglove's well-known schemas
+                (SceneUpdate, Grid, FrameTransforms, PosesInFrame, LocationFix) and the
+                status as JSON; open it in Foxglove with deploy/foxglove/layout.json
+    options     port (default 8765; 0: a free one, said in the log), host (default
+                127.0.0.1: this machine only; 0.0.0.0 to serve a ground-station network)
+
+Rates are in wall time, whatever the mission's speed: poses POSE_PERIOD, the scene
+SCENE_PERIOD, the fields GRID_PERIOD (reconstructing them costs most), and the region again
+every REGION_PERIOD for clients that connect later. Log times are the wall clock of the
+mission (its announced start plus mission time over speed). The server outlives the
+process's mission runs (one port), showing each in turn.
+"""
+
+from __future__ import annotations
+
+from smc.messages import (
+    Look,
+    MissionStart,
+    MissionStatus,
+    TargetBeliefs,
+    TrajectoryCommand,
+    TruePose,
+    VehicleState,
+)
+from smc.runtime.health import HEALTH_PERIOD
+from smc.runtime.service import Context, Service
+from smc.view.model import MissionView, refused
+from smc.view.scene import Scene
+from smc_services.viewer.server import live_server
+
+DEFAULT_PORT = 8765
+POSE_PERIOD = 0.1  # wall s
+SCENE_PERIOD = 0.25
+GRID_PERIOD = 1.0
+REGION_PERIOD = 2.0
+
+
+class Viewer(Service):
+    role = "viewer"
+
+    def __init__(self, ctx: Context):
+        super().__init__(ctx)
+        o = ctx.options
+        self.server = live_server(o.get("host") or "127.0.0.1",
+                                  int(o.get("port", DEFAULT_PORT)))
+        self.view = MissionView(ctx.mission)
+        self.scene = Scene(self.view)
+        k, sub = ctx.keys, ctx.bus.subscribe
+        for key, kind in ((k.state(), VehicleState), (k.truth(), TruePose),
+                          (k.command(), TrajectoryCommand), (k.look(), Look),
+                          (k.targets(), TargetBeliefs), (k.status(), MissionStatus)):
+            sub(key, kind, self.on_message)
+        sub(k.start(), MissionStart, self.view.update)
+
+    def on_message(self, key: str, msg) -> None:
+        clock = self.ctx.clock
+        if not clock.running():
+            return
+        reason = refused(self.ctx.gates, key, msg, clock.now())
+        if reason is None:
+            self.view.update(key, msg)
+        else:
+            self.ctx.rejections(type(msg).__name__, key, reason)
+
+    def start(self) -> None:
+        every, speed = self.ctx.clock.every, self.ctx.clock.speed
+        every(POSE_PERIOD * speed, lambda: self._publish(self.scene.poses))
+        every(SCENE_PERIOD * speed, self.publish_scene, first=0.0)
+        every(GRID_PERIOD * speed, lambda: self._publish(self.scene.grids), first=0.0)
+        every(REGION_PERIOD * speed, lambda: self._publish(self.scene.region), first=0.0)
+        every(HEALTH_PERIOD, self.report_health)
+
+    def publish_scene(self) -> None:
+        self._publish(self.scene.vehicles)
+        self._publish(self.scene.targets)
+        self.server.publish("/mission/status", self.scene.status(), self._ns())
+
+    def _publish(self, draw) -> None:
+        ns = self._ns()
+        for topic, msg in draw(ns):
+            self.server.publish(topic, msg, ns)
+
+    def _ns(self) -> int:
+        """Now as the mission's wall clock, in POSIX ns (mission time on a clock with none)."""
+        t = self.ctx.clock.now()
+        wall = self.ctx.clock.wall_of(t)
+        return int(round((t if wall is None else wall) * 1e9))
+
+
+__all__ = ["DEFAULT_PORT", "Viewer"]
