@@ -169,3 +169,20 @@ def test_a_taken_port_is_a_usage_error(tmp_path):
     assert done.returncode == 2, done.stderr
     line = done.stderr.strip().splitlines()[-1]
     assert line.startswith("smc: error: viewer: cannot serve on 127.0.0.1:") and "in use" in line
+
+
+def test_the_shipped_layout_is_generated_and_names_only_served_topics():
+    import json
+    import re
+
+    from smc.view.layout import layout_json
+    from smc.view.scene import TOPICS
+
+    shipped = (Path(__file__).parent.parent / "deploy" / "foxglove" / "layout.json").read_text()
+    assert shipped == layout_json(), \
+        "regenerate: python -m smc.view.layout > deploy/foxglove/layout.json"
+    served = {re.sub(r"/\d+/", "/<i>/", t) for t in TOPICS} | set(TOPICS)
+    named = set(re.findall(r'"(/[a-z_]+(?:/[a-z0-9_<>]+)*)', shipped))
+    named = {re.sub(r"/\d+/", "/<i>/", re.sub(r"[.\[].*", "", t)) for t in named}
+    assert named and named <= served, named - served
+    assert json.loads(shipped)["content"]["type"] == "split"
