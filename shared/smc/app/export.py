@@ -3,7 +3,8 @@ commands.csv (commanded trajectory), metric.csv, prior.npz and the figures.
 
 The same code serves `smc sim` (messages in memory), `smc run` and `smc export LOG.mcap`
 (messages read back from the MCAP log, which carries its scenario as an attachment; every
-segment of it, LOG.mcap, LOG.1.mcap, ..., when the recorder was restarted).
+segment of it, LOG.mcap, LOG.1.mcap, ..., when the recorder was restarted). With `animate`,
+the mission as an animation too (mission.gif: smc.app.animate).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from smc.dynamics import wrap
 from smc.gates import Gates
 from smc.messages import (
     Health,
+    Look,
     MissionStatus,
     TargetBeliefs,
     TrajectoryCommand,
@@ -75,6 +77,15 @@ def final_beliefs(messages):
         if isinstance(msg, TargetBeliefs):
             out = msg
     return out
+
+
+def looks(messages) -> dict[int, np.ndarray]:
+    """Each vehicle's camera looks: vehicle -> (n, 4) t, x, y, radius, in time order."""
+    rows: dict[int, list] = defaultdict(list)
+    for _, _, msg in messages:
+        if isinstance(msg, Look):
+            rows[msg.vehicle].append((msg.t, msg.x, msg.y, msg.radius))
+    return {v: _sorted(np.array(r)) for v, r in sorted(rows.items())}
 
 
 def collect(messages: Iterable[tuple[float, str, object]], gates: Gates | None = None):
@@ -177,8 +188,10 @@ def metric(tracks: Tracks, mission: Mission) -> tuple[np.ndarray, np.ndarray]:
     return np.array(t_out), np.array(phi)
 
 
-def write_outputs(messages, mission: Mission, out: Path, title: str = "") -> dict:
-    """Write every file of a mission into `out`; returns a small summary."""
+def write_outputs(messages, mission: Mission, out: Path, title: str = "",
+                  animate: bool = False) -> dict:
+    """Write every file of a mission into `out` (with `animate`, mission.gif too); returns
+    a small summary, its lengths in `units`."""
     out.mkdir(parents=True, exist_ok=True)
     tracks, commands, status = collect(messages, Gates.of(mission))
     cmd = commanded(tracks, commands, mission.scenario.vehicle_sim.latency)
@@ -193,13 +206,23 @@ def write_outputs(messages, mission: Mission, out: Path, title: str = "") -> dic
                             mission.zones, title=title, units=units, labels=tracks.vehicles,
                             fence=mission.fence)
     plots.metric_figure(out / "metric.png", t, phi, title=title)
-    plots.tracking_figure(out / "tracking.png", tracks.by_vehicle, cmd.by_vehicle,
-                          title=title, units=units)
     err = tracking_error(tracks, cmd)
+    plots.tracking_figure(out / "tracking.png", tracks.by_vehicle, cmd.by_vehicle,
+                          title=title, units=units, error=err,
+                          summary=tracking_summary(err, units))
     targets = ground_truth(mission.scenario, mission.region, mission.seed)
+    seen = looks(messages)
     if targets or final_beliefs(messages) and final_beliefs(messages).tracks:
-        _write_search(out, messages, targets, mission, tracks, title)
+        _write_search(out, messages, targets, mission, tracks, seen, title)
+    animation = []
+    if animate:
+        from smc.app.animate import mission_animation
+
+        beliefs = [m for _, _, m in messages if isinstance(m, TargetBeliefs)]
+        animation = mission_animation(out, mission, tracks.by_vehicle, commands, seen,
+                                      sorted(beliefs, key=lambda b: b.t), targets, title)
     return {"vehicles": tracks.vehicles, "phi": phi, "t": t, "tracking_error": err,
+            "units": units, "animation": animation,
             "replans": status[-1].replans if status else 0, "rejected": rejections(messages),
             "states": {v: len(a) for v, a in tracks.by_vehicle.items()},
             "flown": max((a[-1, 0] for a in tracks.by_vehicle.values()), default=0.0)}
@@ -219,7 +242,7 @@ def rejections(messages) -> dict[str, dict[str, int]]:
 
 
 def _write_search(out: Path, messages, targets, mission: Mission, tracks: Tracks,
-                  title: str) -> None:
+                  seen: dict[int, np.ndarray], title: str) -> None:
     rows = belief_rows(messages)
     with open(out / "targets.csv", "w") as f:
         f.write(TARGETS_HEADER + "\n")
@@ -234,7 +257,8 @@ def _write_search(out: Path, messages, targets, mission: Mission, tracks: Tracks
     plots.search_figure(out / "search.png", mission.grid, paths, targets,
                         final.tracks if final else [], mission.scenario.sensor.radius,
                         title=title, units=mission.scenario.region.units,
-                        fence=mission.fence)
+                        fence=mission.fence, labels=tracks.vehicles,
+                        looks=[seen.get(v) for v in tracks.vehicles])
 
 
 def tracking_error(actual: Tracks, cmd: Tracks) -> dict[int, np.ndarray]:
@@ -249,9 +273,21 @@ def tracking_error(actual: Tracks, cmd: Tracks) -> dict[int, np.ndarray]:
     return err
 
 
+def tracking_summary(err: dict[int, np.ndarray] | None, units: str = "") -> str:
+    """The tracking error of all vehicles in a line, in the scenario's length unit:
+    "tracking error median 0.63 ft, p99 1.20 ft, max 1.52 ft" ("" without samples)."""
+    e = np.concatenate([a[:, 1] for a in (err or {}).values()] or [np.empty(0)])
+    if not len(e):
+        return ""
+    u = f" {units}" if units else ""
+    return (f"tracking error median {np.median(e):.2f}{u}, p99 {np.percentile(e, 99):.2f}{u}, "
+            f"max {e.max():.2f}{u}")
 
-def export_mcap(path, out: Path) -> dict:
-    """Every file of a mission from its log (all segments; see read_log)."""
+
+def export_mcap(path, out: Path, animate: bool = False) -> dict:
+    """Every file of a mission from its log (all segments; see read_log); with `animate`,
+    the animation too."""
     sc, messages = read_log(path)
     mission = Mission.from_scenario(sc)
-    return write_outputs(messages, mission, out, title=f"{sc.name} (from {Path(path).name})")
+    return write_outputs(messages, mission, out, title=f"{sc.name} (from {Path(path).name})",
+                         animate=animate)
