@@ -1,5 +1,6 @@
 """`smc sim` end to end, as a user runs it: the files, their layout, determinism, errors."""
 
+import re
 import subprocess
 import sys
 
@@ -32,6 +33,7 @@ def test_writes_every_file(run):
         assert (out / name).stat().st_size > 0, name
     assert (out / "trajectory.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "bimodal: 2 vehicle(s)" in proc.stdout and "phi" in proc.stdout
+    assert re.search(r"tracking error median [\d.]+ ft, p99 [\d.]+ ft", proc.stdout)
 
 
 def test_trajectory_csv_layout(run):

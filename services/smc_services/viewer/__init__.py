@@ -1,10 +1,9 @@
 """viewer: the mission live in Foxglove, over its WebSocket protocol (foxglove-sdk).
 
-    subscribes  smc/<m>/vehicle/*/state          VehicleState (each behind the gate its
-                smc/<m>/sim/vehicle/*/truth      TruePose      consumers apply, smc.gates:
-                smc/<m>/vehicle/*/command        TrajectoryCommand   what the mission acts
-                smc/<m>/sensor/*/look            Look                on, not what a forger
-                smc/<m>/fusion/targets           TargetBeliefs       says)
+    subscribes  smc/<m>/vehicle/*/state          VehicleState  (each behind the gate its
+                smc/<m>/vehicle/*/command        TrajectoryCommand   consumers apply, smc.gates:
+                smc/<m>/sensor/*/look            Look          what the mission acts on,
+                smc/<m>/fusion/targets           TargetBeliefs not what a forger says)
                 smc/<m>/coordinator/status       MissionStatus
                 smc/<m>/mission/start            MissionStart
     publishes   smc/<m>/health/viewer/0          Health: what it turned away, once a second
@@ -30,7 +29,6 @@ from smc.messages import (
     MissionStatus,
     TargetBeliefs,
     TrajectoryCommand,
-    TruePose,
     VehicleState,
 )
 from smc.runtime.health import HEALTH_PERIOD
@@ -57,9 +55,9 @@ class Viewer(Service):
         self.view = MissionView(ctx.mission)
         self.scene = Scene(self.view)
         k, sub = ctx.keys, ctx.bus.subscribe
-        for key, kind in ((k.state(), VehicleState), (k.truth(), TruePose),
-                          (k.command(), TrajectoryCommand), (k.look(), Look),
-                          (k.targets(), TargetBeliefs), (k.status(), MissionStatus)):
+        for key, kind in ((k.state(), VehicleState), (k.command(), TrajectoryCommand),
+                          (k.look(), Look), (k.targets(), TargetBeliefs),
+                          (k.status(), MissionStatus)):
             sub(key, kind, self.on_message)
         sub(k.start(), MissionStart, self.view.update)
 

@@ -143,8 +143,10 @@ def sim_rtf(vehicles: int = 4, duration: float = 600.0) -> tuple[float, float]:
     return duration / best[0], duration / best[1]
 
 
-def run_rtf(vehicles: int = 4, duration: float = 600.0, speed: float = 50.0) -> dict:
-    """`smc run` at a speed-up: wall time, and whether the services kept up with it."""
+def run_rtf(vehicles: int = 4, duration: float = 600.0, speed: float = 50.0,
+            live: int | None = None) -> dict:
+    """`smc run` at a speed-up: wall time, and whether the services kept up with it
+    (live: with the viewer on that port)."""
     from pathlib import Path
     from tempfile import TemporaryDirectory
 
@@ -156,7 +158,7 @@ def run_rtf(vehicles: int = 4, duration: float = 600.0, speed: float = 50.0) -> 
     with TemporaryDirectory() as d:
         t0 = time.perf_counter()
         launch = launcher.run(scenario.load("bimodal"), Path(d), vehicles=vehicles,
-                              speed=speed, duration=duration, mission="bench")
+                              speed=speed, duration=duration, mission="bench", live=live)
         wall = time.perf_counter() - t0
         sc, messages = read_mcap(launch.mcap)
     tracks, commands, status = collect(messages)
@@ -354,6 +356,14 @@ def main(argv: list[str] | None = None) -> int:
               f"states per vehicle {r['states']}/{r['states_expected']}, tracking p99 "
               f"{r['tracking_p99']:.2f}: {'kept up' if kept else 'fell behind'}; "
               f"goal 50x: {'met' if kept and speed >= 50 else 'not met'}")
+    from smc.app.live_bench import live_cost
+
+    for r in live_cost():
+        print(f"smc run at x{r['speed']:g}, {r['how']}: replans {r['replans']}/"
+              f"{r['replans_expected']}, states per vehicle {r['states']}/"
+              f"{r['states_expected']}, tracking p99 {r['tracking_p99']:.2f} ft, "
+              f"{r['wall']:.1f} s wall" + (f"; the client got {r['frames']} messages "
+                                           f"({r['mb']:.1f} MB)" if "frames" in r else ""))
     r = restarts()
     print("restart over Zenoh (search, 2 vehicles, x20; SIGKILL, respawn 1 s later): "
           "respawn to alive " + ", ".join(f"{n} {s:.2f} s" for n, s in r["rejoin"].items())

@@ -3,7 +3,7 @@
     smc sim SCENARIO [--vehicles N] [--duration S] [--seed N] [--model M] --out DIR [--ideal]
     smc run SCENARIO [--vehicles N] [--speed X] [--duration S] [--seed N] --out DIR [--secure]
     smc sim|run ... --live [PORT]     (the mission live in Foxglove; sim paced to --speed)
-    smc export LOG.mcap|DIR --out DIR
+    smc export LOG.mcap|DIR --out DIR [--animate]
     smc start --scenario FILE --zenoh CONFIG --mission NAME [--speed X] [--duration S]
     smc stop --zenoh CONFIG --mission NAME [--timeout S]
     smc service NAME --scenario FILE --zenoh CONFIG [--id N] [--mission NAME] [--log PATH]
@@ -82,6 +82,9 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("log", type=Path, help="the log (LOG.mcap: with its segments LOG.1.mcap, "
                    "... if the recorder was restarted), or a folder holding mission.mcap")
     e.add_argument("--out", required=True, type=_folder)
+    e.add_argument("--animate", action="store_true",
+                   help="also the mission as an animation: OUT/mission.gif (mission.mp4 too "
+                   "where ffmpeg is installed), at most 200 frames")
     e.set_defaults(func=_cmd_export)
 
     st = sub.add_parser("start", help="deployed: wait for the services, announce the start")
@@ -302,7 +305,7 @@ def _cmd_export(args) -> int:
     if not log.is_file():
         print(f"smc: error: {log}: no such file", file=sys.stderr)
         return 2
-    summary = export_mcap(log, args.out)
+    summary = export_mcap(log, args.out, animate=args.animate)
     n = len(run_segments(log))
     print(f"exported {log}{f' and {n - 1} more segment(s) of its mission run' if n > 1 else ''} "
           f"({len(summary['vehicles'])} vehicle(s)) into {args.out}/")

@@ -177,16 +177,10 @@ def _say_denials(router_log: Path) -> None:
 
 
 def _tracking_text(summary: dict) -> str:
-    err = summary.get("tracking_error")
-    if not err:
-        return ""
-    import numpy as np
+    from smc.app.export import tracking_summary
 
-    e = np.concatenate([v[:, 1] for v in err.values()]) if err else np.array([])
-    if not len(e):
-        return ""
-    return (f"; tracking error median {np.median(e):.2f}, p99 {np.percentile(e, 99):.2f}, "
-            f"max {e.max():.2f}")
+    text = tracking_summary(summary.get("tracking_error"), summary.get("units", ""))
+    return f"; {text}" if text else ""
 
 
 def run(args) -> int:

@@ -12,7 +12,8 @@ from smc.app.errors import UsageError
 
 FILES = ("trajectory.csv", "commands.csv", "metric.csv", "prior.npz", "trajectory.png",
          "metric.png", "tracking.png", "targets.csv", "truth.csv", "search.png",
-         "scenario.toml", "zenoh-router.json5", "zenoh-client.json5")
+         "scenario.toml", "zenoh-router.json5", "zenoh-client.json5", "mission.gif",
+         "mission.mp4")
 FOLDERS = ("logs", "state", "secure")
 LOG_GLOB = "mission*.mcap"
 

@@ -1,5 +1,5 @@
-"""What a viewer of the mission knows, from the bus alone: every vehicle's state, trail,
-command and camera looks, fusion's tracks, the coordinator's status, and from them the
+"""What a viewer of the mission knows, from the bus alone: every vehicle's state estimate,
+trail, command and camera looks, fusion's tracks, the coordinator's status, and from them the
 coverage flown (S_k, eq. 8-9) and the adapted prior (eq. 28-29), as the coordinator
 computes them.
 
@@ -24,7 +24,6 @@ from smc.messages import (
     MissionStatus,
     TargetBeliefs,
     TrajectoryCommand,
-    TruePose,
     VehicleState,
 )
 from smc.mission import Mission
@@ -38,7 +37,6 @@ LOOKS_KEPT = 6  # each vehicle's latest camera footprints
 @dataclass
 class VehicleView:
     state: VehicleState | None = None
-    truth: TruePose | None = None  # the simulator's ground truth, if any
     command: TrajectoryCommand | None = None
     trail: deque = field(default_factory=lambda: deque(maxlen=int(TRAIL_SECONDS
                                                                   / TRAIL_PERIOD)))
@@ -86,10 +84,6 @@ class MissionView:
             self.t = max(self.t, t)
         if isinstance(msg, VehicleState):
             self._state(msg)
-        elif isinstance(msg, TruePose):
-            v = self.vehicle(msg.vehicle)
-            if v.truth is None or msg.t > v.truth.t:
-                v.truth = msg
         elif isinstance(msg, TrajectoryCommand):
             v = self.vehicle(msg.vehicle)
             if v.command is None or msg.seq > v.command.seq or msg.issued > v.command.issued:
@@ -151,7 +145,7 @@ def refused(gates: Gates, key: str, msg, now: float) -> str | None:
     vehicle = getattr(msg, "vehicle", None)
     if vehicle is not None and key.split("/")[-2:-1] != [str(vehicle)]:
         return "another vehicle's key"
-    if isinstance(msg, VehicleState | TruePose):
+    if isinstance(msg, VehicleState):
         return gates.state(msg, now)
     if isinstance(msg, TrajectoryCommand):
         return gates.command(msg, now)
