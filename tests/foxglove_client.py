@@ -46,6 +46,13 @@ def _decoder(channel: dict):
     return cls.FromString
 
 
+def decode(message):
+    """A foxglove-sdk message back through its own schema, by the protobuf package."""
+    schema = type(message).get_schema()
+    return _decoder({"encoding": "protobuf", "schemaName": schema.name,
+                     "schema": base64.b64encode(schema.data)})(message.encode())
+
+
 async def _listen(url: str, seconds: float, want: set[str] | None, connect_timeout: float,
                   got: Received) -> None:
     deadline = time.monotonic() + connect_timeout
