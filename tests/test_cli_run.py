@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from test_mcap_log import check_log
 
 from smc import scenario
 from smc.launch import launcher
@@ -77,10 +78,14 @@ def reap(tmp_path):
 
 def test_run_writes_logs_log_and_files_and_export_reproduces_them(tmp_path, reap):
     out = tmp_path / "run"
+    wall = time.time()
     p = smc_run(out)
     reap.append(p)
     stdout, stderr = p.communicate(timeout=240)
     assert p.returncode == 0, stderr
+    # the log as Foxglove reads it: chunked, indexed, wall clock, valid against its schemas
+    kinds = check_log(out / "mission.mcap", (wall, time.time()))
+    assert kinds["smc.VehicleState"] > 100 and kinds["smc.MissionStart"] >= 1
     assert "over Zenoh" in stdout and "phi" in stdout
     for name in SERVICES:
         assert (out / "logs" / f"{name}.log").stat().st_size > 0, name

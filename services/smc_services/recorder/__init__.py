@@ -4,9 +4,11 @@
                 liveliness smc/<m>/alive/**      joins and leaves, as `alive` events
     publishes   smc/<m>/health/recorder/0        Health: what it dropped, once a second
     writes      an MCAP log (option `path`), from the go: one channel per key, JSON messages
-                with JSON schemas, the scenario as an attachment; written through
-                (unchunked, every message handed to the kernel as it is recorded), so a
-                SIGKILL loses no message it has handled, only the file's footer. Each
+                with JSON schemas, the scenario as an attachment, log times in wall clock
+                (POSIX ns; the mission clock as metadata), sequence numbers per channel;
+                written through (a journal, unchunked, every message handed to the kernel
+                as it is recorded), so a SIGKILL loses no message it has handled, only the
+                file's footer; at a clean close rewritten chunked and indexed. Each
                 mission run writes segments of its own (LOG.mcap, then LOG.1.mcap, ...), as
                 does a restarted recorder; none is ever overwritten. `smc export LOG.mcap`
                 reads the segments of that segment's mission run (mcap_log.read_log).
@@ -121,7 +123,10 @@ class Recorder(Service):
 
     def _open(self) -> McapSink:
         o, ctx = self.ctx.options, self.ctx
+        # log times in wall clock: the start's, at its speed (a WallClock's, that the
+        # MissionStart set; a clock without one runs at 1)
         sink = McapSink(o["path"], ctx.mission.scenario, ctx.keys.mission, run=ctx.run,
+                        speed=getattr(ctx.clock, "speed", 1.0),
                         max_segment=_bytes(o.get("max_segment_mb", MAX_SEGMENT_MB)),
                         max_log=_bytes(o.get("max_log_mb", MAX_LOG_MB)))
         ctx.log.info("recording into %s", sink.path)
@@ -154,11 +159,13 @@ def _bytes(mb: float | None) -> int | None:
 
 
 class MemorySink:
-    """Keeps (mission time, key, message) in a list."""
+    """Keeps (mission time, key, message) in a list; of messages already encoded (McapSink's
+    write_encoded: Foxglove's channels), only how many came on each topic."""
 
     def __init__(self) -> None:
         self.messages: list[tuple[float, str, object]] = []
         self.alive: list[tuple[float, str, bool]] = []
+        self.encoded: dict[str, int] = {}
 
     def write(self, t: float, key: str, msg) -> bool:
         self.messages.append((t, key, msg))
@@ -166,6 +173,12 @@ class MemorySink:
 
     def write_alive(self, t: float, key: str, alive: bool) -> bool:
         self.alive.append((t, key, alive))
+        return True
+
+    def write_encoded(self, topic: str, schema_name: str, schema_encoding: str,
+                      schema_data: bytes, message_encoding: str, t: float,
+                      data: bytes) -> bool:
+        self.encoded[topic] = self.encoded.get(topic, 0) + 1
         return True
 
     def flush(self) -> None:

@@ -1,70 +1,91 @@
-"""The mission log's format, in one place: the MCAP writer (`McapSink`), its reader
-(`read_log`, `read_mcap`) and the naming of its segments (`log_segments`, `run_segments`,
-`next_segment`).
+"""The mission log's format, its public face: the MCAP writer (`McapSink`), its reader
+(`read_log`, `read_mcap`, log_reader) and the naming of its segments (`log_segments`,
+`run_segments`, `next_segment`, log_format).
 
 A log is a series of MCAP segments, LOG.mcap, LOG.1.mcap, LOG.2.mcap, ..., each never
 written over: a JSON channel per key with the message type's JSON schema (`smc.<Type>`),
 liveliness events on `smc/<m>/alive-events`, the scenario as the `scenario.toml`
-attachment and `mission` metadata naming the mission, the segment's number and the
-mission run (the announced start's wall time). Each mission run begins a segment, and so
-does a recorder restarted during one, or a segment grown past its size limit; the reader
-takes the segments of one mission run in order (`read_log`) and keeps every complete
-record of a segment cut short by a kill. The writer can bound the whole series on disk:
-what would take it past that is dropped, and counted.
+attachment, `mission` metadata naming the mission, the segment's number and the mission
+run (the announced start's wall time), and `clock` metadata: log and publish times are
+wall clock (POSIX ns), which it turns back into mission time (log_format.LogClock).
+Beside them, channels of any other encoding (`write_encoded`: Foxglove's well-known
+schemas), which the reader leaves. Each mission run begins a segment, and so does a
+recorder restarted during one, or a segment grown past its size limit; the reader takes
+the segments of one mission run in order (`read_log`) and keeps every complete record of
+a segment cut short by a kill. The writer can bound the whole series on disk: what would
+take it past that is dropped, and counted.
 """
 
 from __future__ import annotations
 
-import glob
-import json
 import logging
 import os
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import msgspec
 from mcap.writer import CompressionType, Writer
 
 from smc import scenario as scenarios
-from smc.messages import ALL_TYPES, json_schema
-from smc.messages import Message as MessageUnion
+from smc.messages import ALL_TYPES
+from smc_services.recorder import chunked
+from smc_services.recorder.log_format import (
+    ALIVE_SCHEMA,
+    ALIVE_SCHEMA_NAME,
+    ALIVE_TOPIC_SUFFIX,
+    CLOCK_METADATA,
+    SCHEMA_PREFIX,
+    LogClock,
+    channel_schema,
+    log_segments,
+    next_segment,
+    rewrite_of,
+)
+from smc_services.recorder.log_reader import read_log, read_mcap, run_segments
+
+__all__ = ["McapSink", "log_segments", "next_segment", "read_log", "read_mcap",
+           "run_segments"]
 
 log = logging.getLogger(__name__)
 
-SCHEMA_PREFIX = "smc."  # schema names: smc.<message type>, smc.AliveEvent
-ALIVE_TOPIC_SUFFIX = "alive-events"  # liveliness events on smc/<mission>/alive-events
-ALIVE_SCHEMA_NAME = SCHEMA_PREFIX + "AliveEvent"
-ALIVE_SCHEMA = {"type": "object", "title": "AliveEvent",
-                "properties": {"key": {"type": "string"}, "alive": {"type": "boolean"},
-                               "t": {"type": "number"}}}
+JSON_SCHEMA = "jsonschema"  # the schema encoding of the smc channels (messages: "json")
+RECORD_OVERHEAD = 96  # bytes: a message record's fields, and a channel record at its first
 
 
 class McapSink:
     """The segments of one mission run in an MCAP log: a JSON channel per key with the
-    message type's JSON schema.
+    message type's JSON schema, sequence numbers from 1 per channel, log times in wall
+    clock of the mission's start (`run`, wall s) and `speed`.
 
-    Written through: unchunked, every record handed to the kernel as it is written (the
-    file flushed after each), so a SIGKILL loses nothing the recorder has handled; only
-    the footer (the summary, an index that readers do without) is missing then. Never over
-    an existing log: if `path` exists (an earlier mission, or a recorder restarted during
-    this one) it writes the next segment, LOG.1.mcap, LOG.2.mcap, ... (`log_segments`).
+    Written through while it records: a journal, unchunked, every record handed to the
+    kernel as it is written (the file flushed after each), so a SIGKILL loses nothing the
+    recorder has handled; only the footer (the summary, an index that readers do without)
+    is missing then. At a clean close (and at each segment's end) the journal is rewritten
+    chunked, compressed and indexed (chunked.compact) beside it, and that replaces it:
+    smaller, and what a viewer seeks in. Never over an existing log: if `path` exists (an
+    earlier mission, or a recorder restarted during this one) it writes the next segment,
+    LOG.1.mcap, LOG.2.mcap, ... (`log_segments`).
 
     Bounds, in bytes (None: none): past `max_segment` a segment is closed and the next one
     begun; the whole series on disk, earlier segments included, stays within `max_log`
-    (each segment's closing summary aside, a few kB): a record that would exceed it is not
+    (each segment's closing summary aside, a few kB; while a segment is rewritten, its
+    chunked copy beside it, a fraction of it): a record that would exceed it is not
     written, and write() returns False so that the caller counts it (`dropped` too).
     """
 
     def __init__(self, path, scenario: scenarios.Scenario, mission: str, *,
-                 run: float | None = None, max_segment: int | None = None,
+                 run: float | None = None, speed: float = 1.0, max_segment: int | None = None,
                  max_log: int | None = None):
         self._log, self._scenario, self._mission = Path(path), scenario, mission
         self.run = run
+        # a mission never started has no announced start: its messages at the sink's
+        self.clock = LogClock.of(time.time() if run is None else run, speed)
         self.max_segment, self.max_log = max_segment, max_log
         self.dropped = 0
         self.segments: list[Path] = []  # those this sink wrote, the last one open
         self._enc = msgspec.json.Encoder()
+        for seg in log_segments(path):  # a chunked copy that a kill left half written
+            rewrite_of(seg).unlink(missing_ok=True)
         self._on_disk = sum(p.stat().st_size for p in log_segments(path))  # closed segments
         self._closed = True
         self._open()
@@ -76,11 +97,24 @@ class McapSink:
 
     def write(self, t: float, key: str, msg) -> bool:
         """Record msg at mission time t; False if it was not (closed, or the log full)."""
-        return self._add(key, type(msg).__name__, t, self._enc.encode(msg))
+        schema = (SCHEMA_PREFIX + type(msg).__name__, JSON_SCHEMA, b"")
+        return self._add(key, schema, "json", t, self._enc.encode(msg))
 
     def write_alive(self, t: float, key: str, alive: bool) -> bool:
-        return self._add(f"smc/{self._mission}/{ALIVE_TOPIC_SUFFIX}", ALIVE_SCHEMA_NAME, t,
+        return self._add(f"smc/{self._mission}/{ALIVE_TOPIC_SUFFIX}",
+                         (ALIVE_SCHEMA_NAME, JSON_SCHEMA, b""), "json", t,
                          self._enc.encode({"key": key, "alive": alive, "t": t}))
+
+    def write_encoded(self, topic: str, schema_name: str, schema_encoding: str,
+                      schema_data: bytes, message_encoding: str, t: float,
+                      data: bytes) -> bool:
+        """Record `data`, already encoded, on `topic` at mission time t: a channel of any
+        schema (e.g. Foxglove's well-known ones: schema and message encoding "protobuf",
+        the schema a FileDescriptorSet), registered at its first message in each segment,
+        within the same bounds as write(). False if it was not (closed, or the log full).
+        The reader leaves such channels (their schemas are not smc.*)."""
+        return self._add(topic, (schema_name, schema_encoding, bytes(schema_data)),
+                         message_encoding, t, bytes(data))
 
     def flush(self) -> None:
         if not self._closed:
@@ -90,8 +124,8 @@ class McapSink:
         if not self._closed:
             self._w.finish()
             self._file.close()
-            self._on_disk += self.path.stat().st_size
             self._closed = True
+            self._on_disk += self._chunk(self.path)
 
     # -- segments ------------------------------------------------------------------------
     def _open(self) -> None:
@@ -106,14 +140,12 @@ class McapSink:
         self.segments.append(path)
         self._w = Writer(self._file, compression=CompressionType.NONE, use_chunking=False)
         self._w.start(profile="", library="smc-search")
-        self._schemas = {
-            cls.__name__: self._w.register_schema(
-                name=SCHEMA_PREFIX + cls.__name__, encoding="jsonschema",
-                data=json.dumps(json_schema(cls)).encode())
-            for cls in ALL_TYPES}
-        self._schemas[ALIVE_SCHEMA_NAME] = self._w.register_schema(
-            name=ALIVE_SCHEMA_NAME, encoding="jsonschema", data=json.dumps(ALIVE_SCHEMA).encode())
-        self._channels: dict[str, int] = {}
+        self._schemas: dict[tuple[str, str], int] = {}  # (name, encoding) -> id
+        for cls in ALL_TYPES:
+            self._register((SCHEMA_PREFIX + cls.__name__, JSON_SCHEMA, channel_schema(cls)))
+        self._register((ALIVE_SCHEMA_NAME, JSON_SCHEMA, msgspec.json.encode(ALIVE_SCHEMA)))
+        self._channels: dict[tuple[str, int], int] = {}  # (topic, schema id) -> id
+        self._sequence: dict[int, int] = {}  # channel id -> its last message's
         now = time.time_ns()
         self._w.add_attachment(create_time=now, log_time=now, name="scenario.toml",
                                media_type="application/toml",
@@ -122,32 +154,51 @@ class McapSink:
             "mission": self._mission, "scenario": self._scenario.name,
             "segment": str(len(log_segments(self._log)) - 1),
             "run": "" if self.run is None else repr(float(self.run))})
+        self._w.add_metadata(CLOCK_METADATA, self.clock.metadata())
         self._w.flush()
         self._file.flush()
         self._header = self._file.tell()  # a segment's opening records; its summary is alike
         self._closed = False
 
-    def _add(self, topic: str, schema: str, t: float, data: bytes) -> bool:
+    def _register(self, schema: tuple[str, str, bytes]) -> int:
+        name, encoding, data = schema
+        sid = self._schemas[name, encoding] = self._w.register_schema(
+            name=name, encoding=encoding, data=data)
+        return sid
+
+    def _add(self, topic: str, schema: tuple[str, str, bytes], encoding: str, t: float,
+             data: bytes) -> bool:
         if self._closed:
             return False
-        need = len(data) + len(topic) + RECORD_OVERHEAD
-        size = self._file.tell()
+        size, need = self._file.tell(), self._need(topic, schema, data)
         if self.max_segment is not None and size + need > self.max_segment \
                 and size > self._header:  # a segment holds one message at least
             if not self._fits(need + 2 * self._header):  # this summary, the next header
                 return self._drop()
             self.close()
             self._open()
+            need = self._need(topic, schema, data)
         if not self._fits(need):
             return self._drop()
-        ch = self._channels.get(topic)
+        sid = self._schemas.get(schema[:2]) or self._register(schema)
+        ch = self._channels.get((topic, sid))
         if ch is None:
-            ch = self._channels[topic] = self._w.register_channel(
-                topic=topic, message_encoding="json", schema_id=self._schemas[schema])
-        ns = int(round(t * 1e9))
-        self._w.add_message(channel_id=ch, log_time=ns, publish_time=ns, data=data)
+            ch = self._channels[topic, sid] = self._w.register_channel(
+                topic=topic, message_encoding=encoding, schema_id=sid)
+        seq = self._sequence[ch] = self._sequence.get(ch, 0) + 1
+        ns = self.clock.log_time(t)
+        self._w.add_message(channel_id=ch, log_time=ns, publish_time=ns, data=data,
+                            sequence=seq)
         self._file.flush()  # written through: to the kernel now, not at a later flush
         return True
+
+    def _need(self, topic: str, schema: tuple[str, str, bytes], data: bytes) -> int:
+        """Bytes a message takes in this segment: its record, its channel's at its first,
+        and a schema not yet in this segment (its record, and again in the summary)."""
+        need = len(data) + len(topic) + RECORD_OVERHEAD
+        if schema[:2] not in self._schemas:
+            need += 2 * (len(schema[0]) + len(schema[1]) + len(schema[2]) + RECORD_OVERHEAD)
+        return need
 
     def _fits(self, more: int) -> bool:
         """Do `more` bytes, and this segment's summary, keep the log within max_log?"""
@@ -158,159 +209,42 @@ class McapSink:
         self.dropped += 1
         return False
 
-
-RECORD_OVERHEAD = 96  # bytes: a message record's fields, and a channel record at its first
-
-
-# -- reading --------------------------------------------------------------------------------
-def read_log(path) -> tuple[scenarios.Scenario, list[tuple[float, str, object]]]:
-    """The scenario and every message of one mission run in a log: that run's segments in
-    order (`run_segments`), each possibly cut short by a kill. `path` is a segment of the
-    run (LOG.mcap, or the LOG.N.mcap a later mission began with) or a folder holding
-    mission.mcap (its first run)."""
-    p = _named(path)
-    named = _read_segment(p)
-    messages: list[tuple[float, str, object]] = []
-    for seg in run_segments(p):
-        messages.extend(named.messages if seg == p else _read_segment(seg).messages)
-    return named.scenario(), messages
-
-
-def run_segments(path) -> list[Path]:
-    """The segments of the mission run that segment `path` (or a folder's mission.mcap)
-    is of, in order: a recorder restarted during the run, or a segment grown past its
-    size, began the next. Segments of other runs of the mission are left out (said in the
-    log); of another mission (name or scenario), with a warning."""
-    p = _named(path)
-    named = _read_segment(p, head_only=True)
-    keep, other_runs = [], []
-    for seg in log_segments(_series(p)):
+    def _chunk(self, journal: Path) -> int:
+        """Replace a closed journal by its chunked, indexed copy (written beside it, synced,
+        then renamed over it); its size on disk then. The journal stays if the copy cannot
+        be written, or were larger and past max_log (a segment of a few messages)."""
+        before, copy, t0 = journal.stat().st_size, rewrite_of(journal), time.perf_counter()
         try:
-            head = named if seg == p else _read_segment(seg, head_only=True)
-        except scenarios.ScenarioError as e:
-            log.warning("%s left out: %s", seg, e)
-            continue
-        if (head.scenario_text, head.mission) != (named.scenario_text, named.mission):
-            log.warning("%s left out: a segment of another mission than %s", seg, p)
-        elif head.run != named.run:
-            other_runs.append(seg.name)
-        else:
-            keep.append(seg)
-    if other_runs:
-        log.info("%s: left out %d segment(s) of other runs of the mission: %s", p,
-                 len(other_runs), ", ".join(other_runs))
-    return keep
+            fd = os.open(copy, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            with os.fdopen(fd, "wb") as out:
+                chunked.compact(journal, out)
+                out.flush()
+                os.fsync(out.fileno())
+            after = copy.stat().st_size
+            if after > before and not (self.max_log is None
+                                       or self._on_disk + after <= self.max_log):
+                copy.unlink()
+                return before
+            os.replace(copy, journal)
+            _sync_folder(journal.parent)
+        except (OSError, ValueError) as e:
+            log.warning("%s: left unchunked (%s)", journal, e)
+            copy.unlink(missing_ok=True)
+            return before
+        log.info("%s: chunked and indexed, %.2f MB -> %.2f MB in %.2f s", journal.name,
+                 before / 1e6, after / 1e6, time.perf_counter() - t0)
+        return after
 
 
-def _named(path) -> Path:
-    p = Path(path)
-    if p.is_dir():
-        p = p / "mission.mcap"
-    if not p.is_file():
-        raise FileNotFoundError(f"{p}: no such mission log")
-    return p
-
-
-def read_mcap(path) -> tuple[scenarios.Scenario, list[tuple[float, str, object]]]:
-    """The scenario and every message of one MCAP file (one segment), also of one cut
-    short by a kill.
-
-    One streaming pass over the records (chunks are opened as they come), so everything
-    before a truncation is kept.
-    """
-    seg = _read_segment(path)
-    return seg.scenario(), seg.messages
-
-
-@dataclass
-class _Segment:
-    path: Path
-    scenario_text: bytes
-    mission: str | None
-    run: str  # the announced start of its mission run ("" if not known)
-    messages: list[tuple[float, str, object]]
-
-    def scenario(self) -> scenarios.Scenario:
-        return scenarios.loads(self.scenario_text, source=f"{self.path}:scenario.toml")
-
-
-def _read_segment(path, head_only: bool = False) -> _Segment:
-    """A segment's scenario, mission, run and messages (head_only: no messages, read no
-    further than its `mission` metadata, at its start)."""
-    from mcap.exceptions import McapError
-    from mcap.records import Attachment, Channel, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
-
-    decoder = msgspec.json.Decoder(MessageUnion)
-    schemas: dict[int, str] = {}
-    channels: dict[int, tuple[str, str]] = {}  # id -> (topic, schema name)
-    messages: list[tuple[float, str, object]] = []
-    scenario_text = None
-    mission, run = None, ""
-    with open(path, "rb") as f:
-        try:
-            for rec in StreamReader(f, skip_magic=False).records:
-                if isinstance(rec, Message):
-                    topic, schema = channels.get(rec.channel_id, ("", ""))
-                    if not schema.startswith(SCHEMA_PREFIX) or schema == ALIVE_SCHEMA_NAME:
-                        continue
-                    try:
-                        messages.append((rec.log_time / 1e9, topic, decoder.decode(rec.data)))
-                    except (msgspec.ValidationError, msgspec.DecodeError):
-                        continue
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
-                elif isinstance(rec, Schema):
-                    schemas[rec.id] = rec.name
-                elif isinstance(rec, Attachment) and rec.name == "scenario.toml":
-                    scenario_text = rec.data
-                elif isinstance(rec, Metadata) and rec.name == "mission":
-                    mission, run = rec.metadata.get("mission"), rec.metadata.get("run", "")
-                    if head_only:
-                        break
-        except (McapError, EOFError, ValueError, OSError):
-            pass  # a log cut short by a kill: keep every complete record before it
-    if scenario_text is None:
-        raise scenarios.ScenarioError(f"{path}: no scenario.toml attachment in this log")
-    return _Segment(Path(path), bytes(scenario_text), mission, run, messages)
-
-
-# -- the mission log's segments ---------------------------------------------------------------
-def log_segments(path) -> list[Path]:
-    """The segments of a log, in order: LOG.mcap, then LOG.1.mcap, LOG.2.mcap, ... (each
-    mission run, recorder restart or full segment begins a new one, never over the last)."""
-    p = Path(path)
-    stem, suffix = _stem_suffix(p)
-    numbered = []
-    for q in p.parent.glob(f"{glob.escape(stem)}.*{glob.escape(suffix)}"):
-        middle = q.name[len(stem) + 1:len(q.name) - len(suffix)]
-        if middle.isdigit():
-            numbered.append((int(middle), q))
-    return ([p] if p.is_file() else []) + [q for _, q in sorted(numbered)]
-
-
-def _series(p: Path) -> Path:
-    """The log a segment belongs to: LOG.mcap for LOG.3.mcap (if that is one of its)."""
-    stem, suffix = _stem_suffix(p)
-    head, _, number = stem.rpartition(".")
-    if head and number.isdigit():
-        base = p.with_name(head + suffix)
-        if p in log_segments(base):
-            return base
-    return p
-
-
-def next_segment(path) -> Path:
-    """Where a recorder asked to write `path` writes: `path` if no segment of it exists,
-    else the segment after the last one."""
-    p = Path(path)
-    segments = log_segments(p)
-    if not segments:
-        return p
-    stem, suffix = _stem_suffix(p)
-    last = segments[-1].name[len(stem) + 1:len(segments[-1].name) - len(suffix)]
-    return p.with_name(f"{stem}.{int(last) + 1 if last.isdigit() else 1}{suffix}")
-
-
-def _stem_suffix(p: Path) -> tuple[str, str]:
-    return (p.stem, p.suffix) if p.suffix else (p.name, "")
+def _sync_folder(folder: Path) -> None:
+    """The rename durable too (where the system allows a folder to be synced)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
