@@ -9,7 +9,11 @@
     smc service NAME --scenario FILE --zenoh CONFIG [--id N] [--mission NAME] [--log PATH]
                      [--state DIR]
     smc evaluate search|coverage [...] --out DIR   (seeded Monte-Carlo, docs/results.md)
+    smc topic list --zenoh CONFIG [--mission NAME] [--seconds S]
+    smc topic echo|hz KEY --zenoh CONFIG [--mission NAME] [--seconds S] [...]
+    smc check SCENARIO          (the scenario resolved, every default explicit, as TOML)
     smc scenarios
+    smc --version
 """
 
 from __future__ import annotations
@@ -49,6 +53,7 @@ def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="smc", description="SMC coverage and search for UAV teams",
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=__doc__.split("\n\n", 1)[1])
+    p.add_argument("--version", action=_Version)
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("sim", help="the services in one process on a simulated network")
@@ -142,9 +147,51 @@ def _parser() -> argparse.ArgumentParser:
     mavlink_sim.add_arguments(svs.choices["mavlink-sim"])
     sv.set_defaults(func=_cmd_service)
 
+    _topic_args(sub.add_parser("topic", help="what a live mission says on its keys: list, "
+                               "echo, hz (as ros2 topic)"))
+
+    ck = sub.add_parser("check", help="validate a scenario; print it with its defaults (TOML)")
+    ck.add_argument("scenario", help="scenario file, or the name of a shipped one")
+    ck.set_defaults(func=_cmd_check)
+
     ls = sub.add_parser("scenarios", help="list the shipped scenarios")
     ls.set_defaults(func=_cmd_scenarios)
     return p
+
+
+def _topic_args(t: argparse.ArgumentParser) -> None:
+    tsub = t.add_subparsers(dest="topic", required=True)
+    li = tsub.add_parser("list", help="the keys heard, their message types and rates")
+    ec = tsub.add_parser("echo", help="one JSON line per message on KEY")
+    hz = tsub.add_parser("hz", help="the rate of each key matching KEY (every second)")
+    for q in (ec, hz):
+        q.add_argument("key", metavar="KEY", help="key expression (wildcards * and **): "
+                       "smc/<mission>/..., or with --mission the part under it")
+    for q in (li, ec, hz):
+        q.add_argument("--zenoh", required=True, help="Zenoh client config (JSON5)")
+        q.add_argument("--mission", type=_mission, help="mission name (key namespace; "
+                       "default for list: every mission)")
+        q.add_argument("--seconds", type=_positive_float, help="wall seconds to listen "
+                       "(list: default 2; echo, hz: until Ctrl-C)")
+        q.set_defaults(func=_cmd_topic)
+    ec.add_argument("--count", type=_positive_int, help="stop after N messages")
+    ec.add_argument("--key", action="store_true", dest="with_key",
+                    help='print {"key": ..., "message": ...} per line')
+    hz.add_argument("--window", type=_positive_int,
+                    help="periods per key the statistics cover (default 10000)")
+
+
+class _Version(argparse.Action):
+    """`smc --version`: the installed package's version, looked up only when asked."""
+
+    def __init__(self, option_strings, dest, **kwargs):
+        super().__init__(option_strings, dest, nargs=0, help="print the version and exit")
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from importlib.metadata import version
+
+        print(f"smc {version('smc-search')}")
+        parser.exit(0)
 
 
 def _mission_args(p: argparse.ArgumentParser) -> None:
@@ -236,6 +283,17 @@ def _cmd_stop(args) -> int:
     from smc.app import lifecycle
 
     return lifecycle.stop(args)
+
+
+def _cmd_topic(args) -> int:
+    from smc.app import topic
+
+    return topic.run(args)
+
+
+def _cmd_check(args) -> int:
+    sys.stdout.write(scenarios.dumps(scenarios.load(args.scenario)).decode())
+    return 0
 
 
 def _cmd_scenarios(args) -> int:
