@@ -234,6 +234,11 @@ def test_segments_rotate_and_each_is_chunked_with_its_own_sequences(tmp_path, fl
 
 
 # -- channels of other encodings -----------------------------------------------------------
+COPY_SCHEMA = json.dumps({"title": "Copy", "description": "a message copied", "type": "object",
+                          "properties": {"type": {"type": "string", "unit": "-",
+                                                  "description": "its tag"}}}).encode()
+
+
 def test_encoded_channels_sit_beside_the_json_ones_and_smc_leaves_them(tmp_path, flown):
     from google.protobuf import descriptor_pb2, timestamp_pb2
 
@@ -250,6 +255,9 @@ def test_encoded_channels_sit_beside_the_json_ones_and_smc_leaves_them(tmp_path,
             for s in (sink, memory):
                 assert s.write_encoded("/stamp", "google.protobuf.Timestamp", "protobuf",
                                        files.SerializeToString(), "protobuf", t, stamp)
+            # a JSON channel of another smc.* schema, even one holding a message: left
+            assert sink.write_encoded("/copy", "smc.view.Copy", "jsonschema", COPY_SCHEMA,
+                                      "json", t, msgspec.json.encode(msg))
     sink.close()
     assert memory.encoded == {"/stamp": len(range(0, len(messages), 10))}
     stamps, holding = [], 0

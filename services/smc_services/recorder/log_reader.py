@@ -13,9 +13,9 @@ from pathlib import Path
 import msgspec
 
 from smc import scenario as scenarios
+from smc.messages import ALL_TYPES
 from smc.messages import Message as MessageUnion
 from smc_services.recorder.log_format import (
-    ALIVE_SCHEMA_NAME,
     CLOCK_METADATA,
     OLD_CLOCK,
     SCHEMA_PREFIX,
@@ -25,6 +25,9 @@ from smc_services.recorder.log_format import (
 )
 
 log = logging.getLogger(__name__)
+
+# the channels read: the messages' own (not the alive events, nor others' smc.* schemas)
+MESSAGE_SCHEMAS = frozenset(SCHEMA_PREFIX + cls.__name__ for cls in ALL_TYPES)
 
 
 def read_log(path) -> tuple[scenarios.Scenario, list[tuple[float, str, object]]]:
@@ -117,7 +120,7 @@ def _read_segment(path, head_only: bool = False) -> _Segment:
             for rec in StreamReader(f, skip_magic=False).records:
                 if isinstance(rec, Message):
                     topic, schema = channels.get(rec.channel_id, ("", ""))
-                    if not schema.startswith(SCHEMA_PREFIX) or schema == ALIVE_SCHEMA_NAME:
+                    if schema not in MESSAGE_SCHEMAS:
                         continue
                     try:
                         messages.append((clock.mission_time(rec.log_time), topic,
