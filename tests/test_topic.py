@@ -108,8 +108,8 @@ class Finished:
 
 
 def documented_reader(cfg, folder) -> subprocess.Popen:
-    """docs/messages.md's example, as written but for its endpoint, mission and wait, with
-    a `msgpack` stand-in beside it (msgspec's decoder, untyped); it imports no smc."""
+    """docs/messages.md's example, as written but for its endpoint, mission and wait, run
+    with the real `msgpack` package (a decoder we did not write); it imports no smc."""
     doc = (Path(__file__).parents[1] / "docs" / "messages.md").read_text()
     code = re.search(r"```python\n(.*?)```", doc, re.S).group(1)
     endpoint = json.loads(cfg.read_text())["connect"]["endpoints"][0]
@@ -117,9 +117,6 @@ def documented_reader(cfg, folder) -> subprocess.Popen:
                   code).replace("time.sleep(10)", f"time.sleep({READER_WAIT})")
     assert endpoint in code and f"time.sleep({READER_WAIT})" in code
     assert "smc" not in re.findall(r"^\s*(?:import|from) (\w+)", code, re.M)
-    (folder / "msgpack.py").write_text(
-        "import msgspec\n\n\ndef unpackb(data, strict_map_key=True):\n"
-        "    return msgspec.msgpack.decode(data)\n")
     (folder / "reader.py").write_text(code)
     return subprocess.Popen([sys.executable, "reader.py"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, cwd=folder,
