@@ -86,6 +86,10 @@ def test_run_writes_logs_log_and_files_and_export_reproduces_them(tmp_path, reap
     # the log as Foxglove reads it: chunked, indexed, wall clock, valid against its schemas
     kinds = check_log(out / "mission.mcap", (wall, time.time()))
     assert kinds["smc.VehicleState"] > 100 and kinds["smc.MissionStart"] >= 1
+    # ...and as a 3D scene: the well-known channels beside the raw ones
+    for well_known in ("foxglove.SceneUpdate", "foxglove.Grid", "foxglove.FrameTransforms",
+                       "foxglove.PosesInFrame", "smc.view.MissionStatus"):
+        assert kinds.get(well_known, 0) >= 3, (well_known, kinds)
     assert "over Zenoh" in stdout and "phi" in stdout
     for name in SERVICES:
         assert (out / "logs" / f"{name}.log").stat().st_size > 0, name

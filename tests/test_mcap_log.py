@@ -81,7 +81,9 @@ def check_log(path: Path, wall: tuple[float, float]) -> dict[str, int]:
     """A clean segment as a viewer reads it: chunked, with a message index of every chunk
     in its summary, statistics, summary offsets and CRCs; log times in wall clock within
     `wall` (POSIX s); sequence numbers 1..n per channel; every JSON message valid against
-    its channel's schema, whose every field has a description and a unit. Returns the
+    its channel's schema, whose every field has a description and a unit; every protobuf
+    message (Foxglove's well-known channels) decoded by the protobuf package with its
+    channel's FileDescriptorSet, its own timestamp the record's log time. Returns the
     number of messages per schema."""
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
@@ -96,6 +98,8 @@ def check_log(path: Path, wall: tuple[float, float]) -> dict[str, int]:
         assert wall[0] * 1e9 <= times[0] and times[-1] <= wall[1] * 1e9, (times[0], wall)
         validators = {sid: _validator(s) for sid, s in summary.schemas.items()
                       if s.encoding == "jsonschema"}
+        decoders = {sid: _protobuf(s) for sid, s in summary.schemas.items()
+                    if s.encoding == "protobuf"}
         sequences: dict[int, list[int]] = defaultdict(list)
         kinds: dict[str, int] = defaultdict(int)
         for schema, channel, m in reader.iter_messages(log_time_order=False):
@@ -103,12 +107,26 @@ def check_log(path: Path, wall: tuple[float, float]) -> dict[str, int]:
             kinds[schema.name] += 1
             if channel.message_encoding == "json":
                 validators[schema.id].validate(json.loads(m.data))
+            elif channel.message_encoding == "protobuf":
+                msg = decoders[schema.id](m.data)
+                if "timestamp" in msg.DESCRIPTOR.fields_by_name and msg.HasField("timestamp"):
+                    assert msg.timestamp.ToNanoseconds() == m.log_time, schema.name
         assert all(s == list(range(1, len(s) + 1)) for s in sequences.values())
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
         assert {"mission", "clock"} <= set(meta)
         assert [a.name for a in reader.iter_attachments()] == ["scenario.toml"]
         _check_summary_crc(f)
     return dict(kinds)
+
+
+def _protobuf(schema: Schema):
+    """The decoder of a protobuf channel: its FileDescriptorSet, by the protobuf package."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    pool = descriptor_pool.DescriptorPool()
+    for f in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name)).FromString
 
 
 def _validator(schema: Schema):

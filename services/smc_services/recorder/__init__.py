@@ -12,6 +12,10 @@
                 mission run writes segments of its own (LOG.mcap, then LOG.1.mcap, ...), as
                 does a restarted recorder; none is ever overwritten. `smc export LOG.mcap`
                 reads the segments of that segment's mission run (mcap_log.read_log).
+                Beside the raw channels, the mission drawn in Foxglove's well-known
+                schemas, as the live view draws it (foxglove_channels.py: /scene/*,
+                /grid/*, /tf, /vehicles/poses, /vehicle/<i>/fix, /mission/status), so
+                that Foxglove opens the log as a 3D scene and a map.
     options     path; max_segment_mb: a segment past this size is closed and the next one
                 begun; max_log_mb: every segment of the log together stays within this,
                 what would exceed it is dropped. Defaults: MAX_SEGMENT_MB, MAX_LOG_MB.
@@ -31,6 +35,7 @@ from __future__ import annotations
 from smc.messages import MissionStart, TruePose, VehicleState
 from smc.runtime.health import HEALTH_PERIOD
 from smc.runtime.service import Context, Service
+from smc_services.recorder.foxglove_channels import FoxgloveChannels
 from smc_services.recorder.mcap_log import McapSink
 
 __all__ = ["MAX_LOG_MB", "MAX_SEGMENT_MB", "McapSink", "MemorySink", "Recorder"]
@@ -59,12 +64,18 @@ class Recorder(Service):
         # before the go the clock does not run: what comes is stamped when it starts (a
         # restarted recorder joins mid-mission; its first messages are not at time 0)
         self._early: list | None = []
+        self.drawn: FoxgloveChannels | None = None  # the log's Foxglove channels
         ctx.bus.subscribe(ctx.keys.everything(), None, self.on_message)
         ctx.bus.watch_alive(ctx.keys.alive_all(), self.on_alive)
 
     def start(self) -> None:
         if self.sink is None:
             self.sink = self._open()
+        if isinstance(self.sink, McapSink):  # not into memory: nothing there reads them
+            ctx = self.ctx
+            self.drawn = FoxgloveChannels(ctx.mission, ctx.gates, self._write_drawn,
+                                          ctx.clock.now, self.sink.clock.log_time)
+            self.drawn.timers(ctx.clock.every)
         self._write_early()
         self.ctx.clock.every(HEALTH_PERIOD, self.report_health)
 
@@ -135,6 +146,14 @@ class Recorder(Service):
     def _write(self, t: float, key: str, msg) -> None:
         if self.sink.write(t, key, msg) is False:
             self.ctx.rejections(type(msg).__name__, key, LOG_FULL)
+        if self.drawn is not None:
+            self.drawn.take(key, msg, t)
+
+    def _write_drawn(self, topic: str, *record) -> bool:
+        ok = self.sink.write_encoded(topic, *record)
+        if ok is False:
+            self.ctx.rejections("Foxglove channel", topic, LOG_FULL)
+        return ok
 
     def _write_alive(self, t: float, key: str, alive: bool) -> None:
         if self.sink.write_alive(t, key, alive) is False:

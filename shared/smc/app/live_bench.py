@@ -12,7 +12,7 @@ from smc.app.benchmarks import run_rtf
 from smc.launch.processes import free_port
 
 
-def live_cost(speed: float = 50.0, vehicles: int = 4, duration: float = 600.0) -> list[dict]:
+def live_cost(speed: float = 20.0, vehicles: int = 4, duration: float = 600.0) -> list[dict]:
     """run_rtf without, then with, the live view and a client of it."""
     rows = [dict(run_rtf(vehicles, duration, speed), how="without --live", speed=speed)]
     port = free_port()
