@@ -46,7 +46,7 @@ def test_a_unit_for_every_service_and_entry_points_exist():
     assert units == sorted(["smc-router.service", "smc-coordinator.service",
                             "smc-fusion.service", "smc-recorder.service",
                             "smc-vehicle-sim@.service", "smc-atr-sensor@.service",
-                            "smc-autopilot-bridge@.service"])
+                            "smc-autopilot-bridge@.service", "smc-viewer.service"])
     for u in units:
         cp = configparser.ConfigParser(interpolation=None)
         cp.read(DEPLOY / "systemd" / u)
@@ -54,7 +54,8 @@ def test_a_unit_for_every_service_and_entry_points_exist():
         assert exe in scripts, (u, exe)
         if "@" in u:
             assert "--id %i" in cp["Service"]["ExecStart"]
-        if u != "smc-router.service":  # checkpoints for a restart, in systemd's state folder
+        # checkpoints for a restart, in systemd's state folder (the viewer keeps no state)
+        if u not in ("smc-router.service", "smc-viewer.service"):
             assert "--state ${SMC_STATE}" in cp["Service"]["ExecStart"], u
             assert cp["Service"]["StateDirectory"] == "smc", u
     env = dict(line.split("=", 1) for line in (DEPLOY / "smc.env").read_text().splitlines()

@@ -10,10 +10,12 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import pytest
+from foxglove_client import listen
 from mcap.reader import make_reader
 
 from smc.launch.launcher import free_port, wait_port
@@ -28,11 +30,12 @@ from smc.messages import (
 from smc.runtime import zenoh_bus as zb
 from smc_services.recorder.mcap_log import log_segments, read_log, read_mcap
 
-SERVICES = [("recorder", 0), ("fusion", 0), ("coordinator", 0), ("vehicle-sim", 0),
-            ("atr-sensor", 0), ("vehicle-sim", 1), ("atr-sensor", 1)]  # bimodal: 2 vehicles
+SERVICES = [("recorder", 0), ("fusion", 0), ("coordinator", 0), ("viewer", 0),
+            ("vehicle-sim", 0), ("atr-sensor", 0), ("vehicle-sim", 1),
+            ("atr-sensor", 1)]  # bimodal: 2 vehicles; the viewer, as a ground station runs it
 MODULES = {"recorder": "smc_services.recorder", "fusion": "smc_services.fusion",
            "coordinator": "smc_services.coordinator", "vehicle-sim": "smc_services.vehicle_sim",
-           "atr-sensor": "smc_services.atr_sensor"}
+           "atr-sensor": "smc_services.atr_sensor", "viewer": "smc_services.viewer"}
 
 
 class Deployment:
@@ -45,6 +48,7 @@ class Deployment:
         self.config = zb.write_config(tmp / "client.json5",
                                       zb.client_config(f"tcp/127.0.0.1:{self.port}"))
         self.log = tmp / "log" / "mission.mcap"
+        self.viewer = free_port()
         self.procs: dict[str, subprocess.Popen] = {}
 
     def spawn(self, name: str, argv: list[str]) -> subprocess.Popen:
@@ -63,6 +67,8 @@ class Deployment:
                     "--mission", self.mission, "--id", str(i), "--state", str(self.tmp / "state")]
             if role == "recorder":
                 argv += ["--log", str(self.log)]
+            if role == "viewer":
+                argv += ["--port", str(self.viewer)]
             self.spawn(_name(role, i), argv)
 
     def smc(self, *args, timeout=120) -> subprocess.CompletedProcess:
@@ -148,9 +154,15 @@ def test_stop_then_start_again_flies_a_second_mission_on_the_same_services(tmp_p
         lines = again.stderr.strip().splitlines()
         assert len(lines) == 1 and "mission life is not running" in lines[0], again.stderr
         # the next start waits until every service is done with the first (landed) and
-        # ready again, then flies a mission of its own to its end
+        # ready again, then flies a mission of its own to its end; a Foxglove client of
+        # the viewer, which serves one mission run after another on its one port, watches
+        watching = {}
+        watcher = threading.Thread(target=lambda: watching.update(got=listen(
+            f"ws://127.0.0.1:{d.viewer}", 12.0)))
+        watcher.start()
         second = d.start("--speed", "20", "--duration", "20")
         out, err = second.communicate(timeout=120)
+        watcher.join()
         assert second.returncode == 0, err
         assert "mission life started" in out
         d.wait_log("recorder", "mission over", count=2)  # the second's vehicles landed too
@@ -160,7 +172,7 @@ def test_stop_then_start_again_flies_a_second_mission_on_the_same_services(tmp_p
         codes = d.close()
     assert codes == {n: 0 for n in codes}, {n: d.text(n)[-1500:] for n, c in codes.items()
                                             if c != 0 and not n.startswith("start")}
-    for name in ("coordinator", "vehicle-sim-0", "vehicle-sim-1", "recorder"):
+    for name in ("coordinator", "vehicle-sim-0", "vehicle-sim-1", "recorder", "viewer"):
         text = d.text(name)
         assert "Traceback" not in text, text[-2000:]
         assert text.count("mission life starts") == 2, text[-2000:]
@@ -176,6 +188,10 @@ def test_stop_then_start_again_flies_a_second_mission_on_the_same_services(tmp_p
     starts = [{m.wall_start for _, _, m in run if isinstance(m, MissionStart)}
               for run in (one, two)]
     assert len(starts[0] | starts[1]) == 2  # each segment its own mission's start
+    second_start = min(starts[1])  # the viewer drew the second mission's vehicles
+    poses = [ns for ns, m in watching["got"].of("/vehicles/poses")
+             if ns >= second_start * 1e9 and len(m.poses) == 2]
+    assert len(poses) >= 5, watching["got"].topics()
     stop = [m for _, _, m in one if isinstance(m, MissionStop) and m.wall_start != 1.0]
     assert stop and stop[0].wall_start in starts[0] and 5.0 < stop[0].t < 300.0
     counted = {h.role for _, _, h in one if isinstance(h, Health)
@@ -201,7 +217,7 @@ def test_stop_then_start_again_flies_a_second_mission_on_the_same_services(tmp_p
             assert summary is not None and summary.statistics is not None  # closed cleanly
             meta = {m.name: m.metadata for m in reader.iter_metadata()}
             ours = sum(1 for _, schema, _ in _topics(reader) if schema.startswith("smc.")
-                       and schema != "smc.AliveEvent")
+                       and schema != "smc.AliveEvent" and not schema.startswith("smc.view."))
         assert meta["mission"]["mission"] == "life" and meta["mission"]["run"]
         assert ours == len(messages)
     runs = {_meta(seg)["run"] for seg in segments}
