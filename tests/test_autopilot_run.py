@@ -23,7 +23,7 @@ def test_a_mission_flown_through_mavlink_autopilots(tmp_path):
          "--autopilot", "mavlink", "--speed", "5", "--duration", "60", "--out", str(out),
          "--quiet"], capture_output=True, text=True, timeout=240, stdin=subprocess.DEVNULL)
     assert p.returncode == 0, p.stderr[-3000:]
-    said = re.search(r"through MAVLink autopilots.*tracking error median ([\d.]+), p99 "
+    said = re.search(r"through MAVLink autopilots.*tracking error median ([\d.]+) ft, p99 "
                      r"([\d.]+)", p.stdout)
     assert said, p.stdout
     _, messages = read_mcap(out / "mission.mcap")
