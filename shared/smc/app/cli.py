@@ -150,6 +150,14 @@ def _parser() -> argparse.ArgumentParser:
     _topic_args(sub.add_parser("topic", help="what a live mission says on its keys: list, "
                                "echo, hz (as ros2 topic)"))
 
+    dp = sub.add_parser("deploy", help="a deployment's files: each host's Zenoh configs, "
+                        "the systemd units")
+    dps = dp.add_subparsers(dest="deploy", required=True)
+    from smc.app import deploy_hosts, deploy_units
+
+    deploy_hosts.add_arguments(dps)
+    deploy_units.add_arguments(dps)
+
     ck = sub.add_parser("check", help="validate a scenario; print it with its defaults (TOML)")
     ck.add_argument("scenario", help="scenario file, or the name of a shipped one")
     ck.set_defaults(func=_cmd_check)
