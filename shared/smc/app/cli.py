@@ -3,6 +3,7 @@
     smc sim SCENARIO [--vehicles N] [--duration S] [--seed N] [--model M] --out DIR [--ideal]
     smc run SCENARIO [--vehicles N] [--speed X] [--duration S] [--seed N] --out DIR [--secure]
     smc sim|run ... --live [PORT]     (the mission live in Foxglove; sim paced to --speed)
+    smc run ... --hosts [--cut VEHICLE:T:S]   (hosts in network namespaces, a datalink cut)
     smc export LOG.mcap|DIR --out DIR [--animate]
     smc start --scenario FILE --zenoh CONFIG --mission NAME [--speed X] [--duration S]
     smc stop --zenoh CONFIG --mission NAME [--timeout S]
@@ -81,6 +82,13 @@ def _parser() -> argparse.ArgumentParser:
                    help="what flies the vehicles: the vehicle simulator (sim), or a "
                    "simulated PX4 per vehicle flown by an autopilot-bridge over MAVLink")
     _live_arg(r)
+    r.add_argument("--hosts", action="store_true",
+                   help="each host (the ground station, every vehicle) in a network "
+                   "namespace of its own with its own Zenoh router, linked as on a field "
+                   "(root only)")
+    r.add_argument("--cut", action="append", default=[], type=_cut, metavar="VEHICLE:T:S",
+                   help="with --hosts: take that vehicle's datalink down at mission time T "
+                   "for S seconds (repeatable)")
     r.set_defaults(func=_lazy('run'))
 
     e = sub.add_parser("export", help="the CSV files and figures of an MCAP mission log")
@@ -224,6 +232,15 @@ def _live_arg(p: argparse.ArgumentParser) -> None:
 
 
 LIVE_PORT = 8765  # Foxglove's own default
+
+
+def _cut(text: str):
+    from smc.launch.hosts_mission import Cut
+
+    try:
+        return Cut.parse(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e).removeprefix(f"--cut {text}: ")) from None
 
 
 def _folder(text: str) -> Path:

@@ -191,6 +191,15 @@ def run(args) -> int:
     from smc.launch.watch import summary_line
 
     sc = scenarios.load(args.scenario)
+    if getattr(args, "cut", None) and not args.hosts:
+        raise UsageError("--cut: needs --hosts (a datalink to cut)")
+    if getattr(args, "hosts", False):
+        from smc.launch.netns import NetnsError, check_can
+
+        try:
+            check_can()
+        except NetnsError as e:
+            raise UsageError(str(e)) from None
     out = outdir.prepare(args.out, args.force)  # never an earlier run's log exported as this
     n = args.vehicles or sc.vehicles.count
     duration = duration_of(sc, args.duration)
@@ -228,7 +237,8 @@ def run(args) -> int:
                               duration=duration, seed=args.seed, mission=mission_name,
                               progress=progress, stop_event=stop, strategy=args.strategy,
                               secure=args.secure, warn=warn, autopilot=args.autopilot,
-                              live=live)
+                              live=live, hosts=getattr(args, "hosts", False),
+                              cuts=getattr(args, "cut", ()))
     except launcher.LaunchError as e:
         bar.close()
         print(f"smc: error: {e}", file=sys.stderr)

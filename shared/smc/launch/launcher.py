@@ -260,7 +260,8 @@ def run(sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None, speed
         duration: float | None = None, seed: int | None = None, mission: str = "default",
         progress=None, stop_event: threading.Event | None = None,
         strategy: str | None = None, secure: bool = False, warn=None,
-        autopilot: str = "sim", live: int | None = None) -> Launch:
+        autopilot: str = "sim", live: int | None = None, hosts: bool = False,
+        cuts: tuple = ()) -> Launch:
     """Run a whole mission over Zenoh; returns when it is over (or stop_event is set).
 
     progress(t, status) is called as the mission goes, warn(warning) for each named
@@ -270,14 +271,22 @@ def run(sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None, speed
     this run (security.py). autopilot "mavlink": each vehicle a simulated PX4
     (mavlink-sim) flown by an autopilot-bridge over UDP on loopback, not vehicle-sim.
     live: a viewer process serving the mission to Foxglove on that port (0: a free one).
+    hosts: each host (the ground station, every vehicle) in a network namespace of its
+    own, with its own router, linked as on a field (hosts_mission.py); `cuts`
+    (hosts_mission.Cut) take vehicles' datalinks down for a while.
     No checkpoints: a dead service ends this run, so they would never be read, and each
     costs a file replace (~0.25 ms here, ten per mission second with 4 vehicles: at x50 the
     services fell behind). ProcessMission (tests) and deployments (deploy/smc.env) keep them.
     """
     stop_event = stop_event or threading.Event()
-    with ProcessMission(sc, out, vehicles=vehicles, speed=speed, duration=duration, seed=seed,
-                 mission=mission, strategy=strategy, secure=secure, checkpoints=False,
-                 autopilot=autopilot, live=live) as m:
+    kind, more = ProcessMission, {}
+    if hosts:
+        from smc.launch.hosts_mission import HostsMission
+
+        kind, more = HostsMission, {"cuts": tuple(cuts)}
+    with kind(sc, out, vehicles=vehicles, speed=speed, duration=duration, seed=seed,
+              mission=mission, strategy=strategy, secure=secure, checkpoints=False,
+              autopilot=autopilot, live=live, **more) as m:
         if m.bring_up(stop_event=stop_event):
             m.watch_run()
             m.start_mission()

@@ -55,6 +55,8 @@ class Launch:
     autopilot: str = "sim"  # what flies the vehicles (roles.AUTOPILOTS)
     mavlink: dict[int, str] = field(default_factory=dict)  # vehicle -> its bridge's link
     live: int | None = None  # the viewer's Foxglove port (0: a free one); None: no viewer
+    # process name -> the argv prefix it runs under (its host's namespace: netns.py)
+    prefix: dict[str, list[str]] = field(default_factory=dict)
 
     @property
     def optional(self) -> tuple[str, ...]:
@@ -91,7 +93,8 @@ class Launch:
             if restarts:
                 f.write(f"--- restart {restarts} of {name} ---\n".encode())
                 f.flush()
-            popen = subprocess.Popen([self.python, *argv], stdout=f, stderr=subprocess.STDOUT,
+            popen = subprocess.Popen([*self.prefix.get(name, []), self.python, *argv],
+                                     stdout=f, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, env=self.env,
                                      start_new_session=True)  # Ctrl-C reaches us only
         proc = self.procs[name] = Proc(name, role or name, ident, popen, log, argv=list(argv),
@@ -164,7 +167,7 @@ class Launch:
         self.stop([n for n, p in self.procs.items() if p.role not in roles.BY_NAME
                    and n not in ("recorder", "router")])
         self.stop(["recorder"])  # last, so it records everything the others said
-        self.stop(["router"])
+        self.stop([n for n, p in self.procs.items() if p.role == "router"])  # hosts' too
 
 
 def free_port() -> int:

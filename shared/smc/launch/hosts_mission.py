@@ -1,0 +1,172 @@
+"""`smc run --hosts`: a mission's hosts as network namespaces on this machine (netns.py),
+one Zenoh router per host, linked over the datalink as on a field: the ground station's
+(recorder, fusion, coordinator, the viewer) and one per vehicle host (its simulator or
+autopilot bridge, its sensor), each vehicle's router connecting to the ground's over its
+veth; every service a client of its own host's router on the host's loopback. The
+launcher (the station) stays outside the namespaces and reaches the ground router by a
+Unix socket, the one endpoint a filesystem shares across network namespaces.
+
+`--cut VEHICLE:T:SECONDS` takes that vehicle's link down at mission time T for SECONDS.
+Zenoh's transport lease (LEASE_MS) decides how soon each side sees a cut link (the
+vehicle's liveliness vanishes at the ground, the coordinator replans without it); the
+vehicle router retries its connection every RETRY_MS, so it relinks within about that
+once the link is back.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from smc.launch.launcher import ProcessMission
+from smc.launch.netns import Netns
+from smc.launch.processes import LaunchError
+from smc.runtime import rate_limits, roles
+from smc.runtime import zenoh_bus as zb
+
+PORT = 7447  # every host's router, inside its own namespace
+LEASE_MS = 3000  # a link silent this long is closed (Zenoh's default: 10 s)
+KEEP_ALIVE = 4  # keep-alives per lease
+RETRY_MS = 500  # a vehicle router's reconnection period once its link is lost
+
+
+@dataclass(frozen=True)
+class Cut:
+    """Vehicle `vehicle`'s datalink down at mission time t for `seconds`."""
+
+    vehicle: int
+    t: float
+    seconds: float
+
+    @classmethod
+    def parse(cls, text: str) -> Cut:
+        try:
+            v, t, s = text.split(":")
+            cut = cls(int(v), float(t), float(s))
+        except ValueError:
+            raise ValueError(f"--cut {text}: expected VEHICLE:T:SECONDS, e.g. 1:60:10") \
+                from None
+        if cut.vehicle < 0 or not cut.t >= 0 or not 0 < cut.seconds < 1e6:
+            raise ValueError(f"--cut {text}: expected a vehicle id >= 0, a time >= 0 and "
+                             "a positive length")
+        return cut
+
+
+def host_of(name: str) -> str:
+    """The host a process runs on: a vehicle's on its own, the rest at the ground."""
+    for r in roles.ROLES:
+        if r.per_vehicle and name.startswith(r.name + "-"):
+            return f"uav{name.rsplit('-', 1)[1]}"
+    if name.startswith("mavlink-sim-"):  # the autopilot flies with its vehicle
+        return f"uav{name.rsplit('-', 1)[1]}"
+    return "ground"
+
+
+class HostsMission(ProcessMission):
+    """A ProcessMission whose hosts are network namespaces (module docstring)."""
+
+    def __init__(self, sc, out: Path, *, cuts: tuple[Cut, ...] = (), **kw):
+        if kw.get("secure"):
+            raise LaunchError("--hosts with --secure: not yet (each host's router needs its "
+                              "own certificate and access control)")
+        super().__init__(sc, out, **kw)
+        n = self.launch.n_vehicles
+        for c in cuts:
+            if c.vehicle >= n:
+                raise LaunchError(f"--cut {c.vehicle}:{c.t:g}:{c.seconds:g}: no vehicle "
+                                  f"{c.vehicle} in a mission of {n}")
+        self.cuts = sorted(cuts, key=lambda c: c.t)
+        self.net = Netns(["ground", *[f"uav{i}" for i in range(n)]])
+        self.events: list[tuple[float, str, int]] = []  # (mission t, "cut"/"restore", id)
+        hosts = out / "hosts"
+        hosts.mkdir(mode=0o700, exist_ok=True)
+        self.socket = hosts / "ground.sock"
+        limits = rate_limits.downsampling(self.scenario, self.keys, n,
+                                          self.launch.speed, self.launch.autopilot)
+        lease = {"transport": {"link": {"tx": {"lease": LEASE_MS,
+                                               "keep_alive": KEEP_ALIVE}}}}
+        local = f"tcp/127.0.0.1:{PORT}"
+        self.router_configs = {"ground": zb.write_config(
+            hosts / "router-ground.json5", zb.router_config(
+                f"tcp/0.0.0.0:{PORT}", listen={"endpoints": [
+                    f"tcp/0.0.0.0:{PORT}", f"unixsock-stream/{self.socket}"]},
+                downsampling=limits, **lease))}
+        ground = f"tcp/{self.net.address('ground')}:{PORT}"
+        for i in range(n):
+            h = f"uav{i}"
+            self.router_configs[h] = zb.write_config(hosts / f"router-{h}.json5", zb.router_config(
+                local, connect={"endpoints": [ground], "timeout_ms": -1,
+                                "exit_on_failure": False,
+                                "retry": {"period_init_ms": RETRY_MS, "period_max_ms": RETRY_MS,
+                                          "period_increase_factor": 1.0}},
+                downsampling=limits, **lease))
+        client = zb.write_config(hosts / "client.json5", zb.client_config(local, **lease))
+        self.launch.client_configs = {roles.process_name(r, i): client
+                                      for r, i in self.launch.expected()}
+        # the station's, and any outside client's (smc topic): the ground's Unix socket
+        self.launch.client_config = zb.write_config(
+            out / "zenoh-client.json5", zb.client_config(f"unixsock-stream/{self.socket}"))
+        self.endpoint = f"unixsock-stream/{self.socket}"
+
+    def start_router(self) -> None:
+        self.net.up()
+        for h, cfg in self.router_configs.items():
+            name = f"router-{h}"
+            self.launch.prefix[name] = self.net.prefix(h)
+            proc = self.launch.spawn(name, ["-m", "smc.launch.router", "--config", str(cfg)],
+                                     role="router")
+            self._wait_router(h, proc)
+
+    def start_services(self) -> None:
+        for role, ident in self.launch.expected():
+            name = roles.process_name(role, ident)
+            self.launch.prefix[name] = self.net.prefix(host_of(name))
+        for i in self._sim_links:
+            self.launch.prefix[f"mavlink-sim-{i}"] = self.net.prefix(f"uav{i}")
+        super().start_services()
+
+    def _wait_router(self, host: str, proc, timeout: float = 15.0) -> None:
+        """Until the host's router takes connections on its loopback (inside its namespace)."""
+        probe = [*self.net.prefix(host), sys.executable, "-c",
+                 f"import socket; socket.create_connection(('127.0.0.1', {PORT}), 1).close()"]
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if proc.popen.poll() is not None:
+                raise LaunchError(f"the Zenoh router of {host} exited at start; see {proc.log}")
+            if subprocess.run(probe, capture_output=True).returncode == 0:
+                return
+            time.sleep(0.1)
+        raise LaunchError(f"the Zenoh router of {host} took no connection in {timeout:g} s; "
+                          f"see {proc.log}")
+
+    def fly_until(self, t: float, progress=None, stop_event: threading.Event | None = None,
+                  check: bool = True, warn=None) -> bool:
+        def cutting(now: float, status) -> None:
+            self.apply_cuts(now)
+            if progress is not None:
+                progress(now, status)
+
+        return super().fly_until(t, cutting, stop_event, check, warn)
+
+    def apply_cuts(self, now: float) -> None:
+        """Take down or bring back the links whose time has come."""
+        for c in self.cuts:
+            h = f"uav{c.vehicle}"
+            down = c.t <= now < c.t + c.seconds
+            if down and h not in self.net.cuts:
+                self.net.cut(h)
+                self.events.append((now, "cut", c.vehicle))
+            elif not down and h in self.net.cuts and not any(
+                    d.vehicle == c.vehicle and d.t <= now < d.t + d.seconds for d in self.cuts):
+                self.net.restore(h)
+                self.events.append((now, "restore", c.vehicle))
+
+    def close(self) -> None:
+        try:
+            super().close()
+        finally:
+            self.net.down()

@@ -1,0 +1,98 @@
+"""Hosts in network namespaces (`smc run --hosts`): the ground station and three vehicle
+hosts, each with its own Zenoh router, linked over veth datalinks; one vehicle's link cut
+for 10 s mid-mission. Needs root (network namespaces); skipped otherwise, with the reason.
+Everything the run made (namespaces, links) is gone afterwards, also when it fails."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from smc import scenario as scenarios
+from smc.launch.netns import Netns, NetnsError, namespaces
+from smc.messages import MissionStatus, TrajectoryCommand, VehicleState
+from smc.mission import Mission
+from smc_services.recorder.mcap_log import read_log
+
+BIN = Path(sys.executable).parent
+ROOT = os.geteuid() == 0
+needs_root = pytest.mark.skipif(not ROOT, reason="network namespaces need root")
+CUT_AT, CUT_FOR, SPEED, DURATION = 15.0, 10.0, 2.0, 45.0
+
+
+def _ours() -> list[str]:
+    return [n for n in namespaces() if n.startswith(f"smc{os.getpid()}-")]
+
+
+@needs_root
+def test_namespaces_are_made_linked_and_removed():
+    net = Netns(["ground", "uav0", "uav1"])
+    with net:
+        assert len(_ours()) == 3
+        probe = [*net.prefix("uav1"), sys.executable, "-c",
+                 "import socket; socket.create_connection(('10.77.0.1', 9), 1)"]
+        err = subprocess.run(probe, capture_output=True, text=True).stderr
+        assert "ConnectionRefused" in err  # the ground's kernel answered over the link
+        net.cut("uav1")
+        err = subprocess.run(probe, capture_output=True, text=True).stderr
+        assert "ConnectionRefused" not in err  # no route, or a timeout: the link is down
+        net.restore("uav1")
+    assert _ours() == []
+    assert "s" + str(os.getpid()) not in subprocess.run(["ip", "link"], capture_output=True,
+                                                         text=True).stdout
+
+
+def test_without_root_hosts_is_a_usage_error(tmp_path):
+    if ROOT:
+        with pytest.raises(ValueError):
+            Netns(["ground"])  # a ground station alone has no datalink
+        return
+    with pytest.raises(NetnsError, match="root"):
+        Netns(["ground", "uav0"]).up()
+
+
+@needs_root
+@pytest.mark.zenoh
+@pytest.mark.timeout(300)
+def test_a_cut_vehicle_rejoins_and_the_others_keep_being_replanned(tmp_path):
+    out = tmp_path / "run"
+    p = subprocess.run(
+        [str(BIN / "smc"), "run", "bimodal", "--vehicles", "3", "--speed", f"{SPEED:g}",
+         "--duration", f"{DURATION:g}", "--hosts", "--cut", f"1:{CUT_AT:g}:{CUT_FOR:g}",
+         "--out", str(out), "--quiet"], capture_output=True, text=True, timeout=280,
+        stdin=subprocess.DEVNULL)
+    assert _leftovers() == [], "namespaces left behind"
+    assert p.returncode in (0, 1), p.stderr  # 1: vehicle 1's states short, said so
+    _, messages = read_log(out / "mission.mcap")
+    states = {v: [m for _, _, m in messages if isinstance(m, VehicleState) and m.vehicle == v]
+              for v in range(3)}
+    back = CUT_AT + CUT_FOR
+    # the cut vehicle was heard before and after the cut, not in it (what it did on board
+    # meanwhile is its own host's to log)
+    t1 = np.array([s.t for s in states[1]])
+    assert (t1 < CUT_AT).any() and (t1 > back).any()
+    assert not ((t1 > CUT_AT + 1.0) & (t1 < back - 1.0)).any()
+    # ...and is back within 5 s of its link, commanded again and tracking
+    assert t1[t1 > back].min() < back + 5.0
+    commands = [m for _, _, m in messages if isinstance(m, TrajectoryCommand)]
+    again = [c.issued for c in commands if c.vehicle == 1 and c.issued > back]
+    assert again and min(again) < back + 5.0
+    fence = Mission.from_scenario(scenarios.load("bimodal"), vehicles=3).vehicle_fence
+    assert all(fence.contains_point(s.x, s.y) for s in states[1])
+    # the others were replanned through the cut: a command for each every replan period
+    for v in (0, 2):
+        issued = sorted(c.issued for c in commands if c.vehicle == v
+                        and CUT_AT <= c.issued <= back)
+        assert len(issued) >= CUT_FOR - 2 and max(np.diff(issued)) < 2.5, (v, issued)
+    status = [m for _, _, m in messages if isinstance(m, MissionStatus)]
+    assert all(0 in s.live and 2 in s.live for s in status if 5.0 < s.t < DURATION - 2)
+
+
+def _leftovers() -> list[str]:
+    return [n for n in namespaces() if n.startswith("smc")
+            and not n.startswith(f"smc{os.getpid()}-")]
