@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 from foxglove_client import listen
+from test_cli_run import children_of
 
 from smc import scenario as scenarios
 from smc.app.simulated import build
@@ -153,6 +154,7 @@ def test_smc_run_live_serves_foxglove(tmp_path):
     assert scenes and any(e.id == "vehicle/0" for _, s in scenes for e in s.entities)
     assert got.of("/vehicles/poses") and got.of("/grid/coverage_deficit")
     assert (tmp_path / "run" / "logs" / "viewer.log").exists()
+    assert not children_of(tmp_path / "run")  # the viewer stopped with the rest
 
 
 def test_a_taken_port_is_a_usage_error(tmp_path):

@@ -162,10 +162,9 @@ class Launch:
                  if p.role in roles.BY_NAME and roles.role(p.role).per_vehicle]
         order += [n for n in ("coordinator", "fusion") if n in self.procs]
         self.stop(order)
-        # what stands in for an autopilot (mavlink-sim): after its bridge, as a real
-        # aircraft outlives its companion computer
-        self.stop([n for n, p in self.procs.items() if p.role not in roles.BY_NAME
-                   and n not in ("recorder", "router")])
+        # then every other service (the viewer), and what stands in for an autopilot
+        # (mavlink-sim): after its bridge, as a real aircraft outlives its companion computer
+        self.stop([n for n, p in self.procs.items() if p.role not in ("recorder", "router")])
         self.stop(["recorder"])  # last, so it records everything the others said
         self.stop([n for n, p in self.procs.items() if p.role == "router"])  # hosts' too
 
