@@ -51,6 +51,10 @@ def live():
     return sm, mission, got
 
 
+EPS = 1e-4  # s: mission time back from a log time in wall-clock ns (POSIX seconds near
+# 1.8e9 carry ~2e-7 s in a float, times the speed)
+
+
 def _mission_time(sm, ns: int) -> float:
     return (ns / 1e9 - sm.sim.wall_start) * SPEED
 
@@ -81,7 +85,7 @@ def test_vehicles_are_where_their_states_say_within_one_state_period(live):
         assert msg.frame_id == "mission"
         for i, p in enumerate(msg.poses):
             # the newest state the viewer had: within one state period before t, exactly
-            near = [s for s in states[i] if t - period - 1e-6 <= s.t <= t + 1e-6]
+            near = [s for s in states[i] if t - period - EPS <= s.t <= t + EPS]
             assert near, f"vehicle {i}: no state within {period} s before t={t:.2f}"
             assert any(math.isclose(p.position.x, s.x * FT, abs_tol=1e-6)
                        and math.isclose(p.position.y, s.y * FT, abs_tol=1e-6)
@@ -105,7 +109,7 @@ def test_location_fix_is_on_the_earth_where_the_vehicle_is(live):
     for ns, fix in fixes:
         t = _mission_time(sm, ns)
         near = [m for _, _, m in sm.sink.messages if isinstance(m, VehicleState)
-                and m.vehicle == 0 and t - period - 1e-6 <= m.t <= t + 1e-6]
+                and m.vehicle == 0 and t - period - EPS <= m.t <= t + EPS]
         # rotation 0: +x east, +y north; within 2 cm (the flat oracle's own error over
         # 100 m is ~1 cm; a state period of flight is ~30 cm)
         assert any(abs((fix.latitude - o.lat) * per_lat - s.y * FT) < 0.02
