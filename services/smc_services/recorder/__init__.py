@@ -1,8 +1,8 @@
 """recorder: every message of the mission into a log (MCAP, readable by Foxglove).
 
-    subscribes  smc/<m>/**                       every valid message
+    subscribes  smc/<m>/**                       every valid message (on board: recorded.py)
                 liveliness smc/<m>/alive/**      joins and leaves, as `alive` events
-    publishes   smc/<m>/health/recorder/0        Health: what it dropped, once a second
+    publishes   smc/<m>/health/recorder/<id>     Health: what it dropped, once a second
     writes      an MCAP log (option `path`), from the go: one channel per key, JSON messages
                 with JSON schemas, the scenario as an attachment, log times in wall clock
                 (POSIX ns; the mission clock as metadata), sequence numbers per channel;
@@ -15,10 +15,15 @@
                 Beside the raw channels, the mission drawn in Foxglove's well-known
                 schemas, as the live view draws it (foxglove_channels.py: /scene/*,
                 /grid/*, /tf, /vehicles/poses, /vehicle/<i>/fix, /mission/status), so
-                that Foxglove opens the log as a 3D scene and a map.
+                that Foxglove opens the log as a 3D scene and a map: at fixed periods of
+                mission time, longer at high speeds (what drawing costs is bounded).
     options     path; max_segment_mb: a segment past this size is closed and the next one
                 begun; max_log_mb: every segment of the log together stays within this,
                 what would exceed it is dropped. Defaults: MAX_SEGMENT_MB, MAX_LOG_MB.
+                vehicle: record that vehicle's keys alone (recorded.py: the recorder on
+                board its host, id vehicle + 1; its log the raw channels only, and done
+                once that vehicle has landed); `smc export` merges such logs with the
+                ground's (log_merge.py).
 
 Once a vehicle's landing is recorded, its states while it stays landed are not: the log
 stops growing when the mission is over, and the recorder is done with the mission once
@@ -37,6 +42,7 @@ from smc.runtime.health import HEALTH_PERIOD
 from smc.runtime.service import Context, Service
 from smc_services.recorder.foxglove_channels import FoxgloveChannels
 from smc_services.recorder.mcap_log import McapSink
+from smc_services.recorder.recorded import recorded
 
 __all__ = ["MAX_LOG_MB", "MAX_SEGMENT_MB", "McapSink", "MemorySink", "Recorder"]
 
@@ -65,23 +71,27 @@ class Recorder(Service):
         # restarted recorder joins mid-mission; its first messages are not at time 0)
         self._early: list | None = []
         self.drawn: FoxgloveChannels | None = None  # the log's Foxglove channels
-        ctx.bus.subscribe(ctx.keys.everything(), None, self.on_message)
-        ctx.bus.watch_alive(ctx.keys.alive_all(), self.on_alive)
+        self.recorded = recorded(ctx.keys, ctx.options.get("vehicle"), ctx.ident)
+        for keyexpr in self.recorded.messages:
+            ctx.bus.subscribe(keyexpr, None, self.on_message)
+        for keyexpr in self.recorded.alive:
+            ctx.bus.watch_alive(keyexpr, self.on_alive)
 
     def start(self) -> None:
         if self.sink is None:
             self.sink = self._open()
-        if isinstance(self.sink, McapSink):  # not into memory: nothing there reads them
+        # not into memory (nothing there reads them), nor on board (the ground's log draws)
+        if isinstance(self.sink, McapSink) and self.recorded.vehicle is None:
             ctx = self.ctx
             self.drawn = FoxgloveChannels(ctx.mission, ctx.gates, self._write_drawn,
                                           ctx.clock.now, self.sink.clock.log_time)
-            self.drawn.timers(ctx.clock.every)
+            self.drawn.timers(ctx.clock.every, ctx.clock.speed)
         self._write_early()
         self.ctx.clock.every(HEALTH_PERIOD, self.report_health)
 
     def finished(self) -> bool:
-        """Done with an ended mission once every vehicle's landing is recorded."""
-        return self.landed >= set(range(self.ctx.mission.n_vehicles))
+        """Done with an ended mission once every recorded vehicle's landing is."""
+        return self.landed >= self.recorded.vehicles(self.ctx.mission.n_vehicles)
 
     def on_message(self, key: str, msg) -> None:
         self.count += 1

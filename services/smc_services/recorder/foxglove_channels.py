@@ -13,9 +13,12 @@ from smc.mission import Mission
 from smc.view.model import MissionView, refused
 from smc.view.scene import STATUS_SCHEMA, Scene
 
-# mission s between two drawings of each: the poses at half the state rate, the scene once
-# a second, the fields (the costliest) and the region (unchanging) seldom
-POSE_PERIOD, SCENE_PERIOD, GRID_PERIOD, REGION_PERIOD = 0.2, 1.0, 5.0, 30.0
+# mission s between two drawings of each: the poses at a fifth of the state rate, the
+# scene every 2 s, the fields (the costliest) and the region (unchanging) seldom; and in
+# wall time at most WALL_RATES of each whatever the speed, so that drawing costs a sped-up
+# mission no more than the live view (at x20: poses every 1 s, the scene every 5 s)
+PERIODS = {"poses": 0.5, "scene": 2.0, "grids": 10.0, "region": 30.0}
+WALL_PERIODS = {"poses": 0.05, "scene": 0.25, "grids": 2.0, "region": 2.0}
 STATUS_TOPIC = "/mission/status"
 _STATUS_SCHEMA = json.dumps(STATUS_SCHEMA).encode()
 
@@ -39,12 +42,14 @@ class FoxgloveChannels:
         if refused(self._gates, key, msg, now) is None:
             self.view.update(key, msg)
 
-    def timers(self, every) -> None:
-        """Declare the drawings on the recorder's clock (`Clock.every`), from mission time 0."""
-        every(POSE_PERIOD, lambda: self._draw(self.scene.poses), first=0.0)
-        every(SCENE_PERIOD, self._scene, first=0.0)
-        every(GRID_PERIOD, lambda: self._draw(self.scene.grids), first=0.0)
-        every(REGION_PERIOD, lambda: self._draw(self.scene.region), first=0.0)
+    def timers(self, every, speed: float = 1.0) -> None:
+        """Declare the drawings on the recorder's clock (`Clock.every`), from mission time 0,
+        at a mission `speed` (mission s per wall s)."""
+        p = {k: max(v, WALL_PERIODS[k] * speed) for k, v in PERIODS.items()}
+        every(p["poses"], lambda: self._draw(self.scene.poses), first=0.0)
+        every(p["scene"], self._scene, first=0.0)
+        every(p["grids"], lambda: self._draw(self.scene.grids), first=0.0)
+        every(p["region"], lambda: self._draw(self.scene.region), first=0.0)
 
     def _scene(self) -> None:
         self._draw(self.scene.vehicles)
