@@ -74,22 +74,35 @@ def access_control(mission: str, n_vehicles: int, autopilot: str = "sim",
                    optional: tuple[str, ...] = ()) -> dict:
     """The router's `access_control` block for one mission of n_vehicles (module doc)."""
     keys = Keys(mission)
+    # a subject per service: its user name AND its certificate's CN (Zenoh ANDs the
+    # properties of a subject), so a password without the key, or the reverse, is no one
+    parties = {}
+    for role, ident in roles.processes(n_vehicles, autopilot, optional):
+        user = roles.process_name(role, ident)
+        parties[user] = ({"usernames": [user], "cert_common_names": [user]},
+                         writes(keys, role, ident))
+    return acl_block(parties)
+
+
+def acl_block(parties: dict[str, tuple[dict, dict[str, list[str]]]]) -> dict:
+    """An `access_control` block, deny by default, for `parties`: id -> (its subject's
+    properties, e.g. usernames and cert_common_names; what it may send, by kind, as
+    `writes` gives it). Every party may meet and receive (MEET, DELIVER); nobody else
+    anything. (smc.launch.host_security gives a linked router's link a party of its own.)"""
     rules = [
         _rule("meet", MEET, ["**"], ["ingress", "egress"]),
         _rule("deliver", DELIVER, ["**"], ["egress"]),
     ]
-    users = service_users(n_vehicles, autopilot, optional)
-    # a subject per service: its user name AND its certificate's CN (Zenoh ANDs the
-    # properties of a subject), so a password without the key, or the reverse, is no one
-    subjects = [{"id": u, "usernames": [u], "cert_common_names": [u]} for u in users]
-    policies = [{"id": "services", "rules": ["meet", "deliver"], "subjects": users}]
-    for role, ident in roles.processes(n_vehicles, autopilot, optional):
-        user, ids = roles.process_name(role, ident), []
-        for kind, key_exprs in writes(keys, role, ident).items():
+    subjects = [{"id": who, **props} for who, (props, _) in parties.items()]
+    policies = [{"id": "services", "rules": ["meet", "deliver"], "subjects": list(parties)}]
+    for who, (_, may) in parties.items():
+        ids = []
+        for kind, key_exprs in may.items():
             messages = ["put", "delete"] if kind == "put" else [kind]
-            ids.append(f"{user}/{kind}")
+            ids.append(f"{who}/{kind}")
             rules.append(_rule(ids[-1], messages, key_exprs, ["ingress"]))
-        policies.append({"id": user, "rules": ids, "subjects": [user]})
+        if ids:  # a linked router's link may carry nothing but listening
+            policies.append({"id": who, "rules": ids, "subjects": [who]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
 
@@ -124,17 +137,22 @@ class Profile:
     autopilot: str = "sim"  # what flies the vehicles: their simulators, or bridges
     optional: tuple[str, ...] = ()  # the optional roles it has users for (the viewer)
 
-    def router_extra(self) -> dict:
+    def router_extra(self, me: Identity | None = None, passwords: Path | None = None,
+                     acl: dict | None = None) -> dict:
+        """The router's TLS, password dictionary and access control: the mission's
+        router's; one host's router of many (smc.launch.host_configs) gives its own
+        certificate, dictionary and access-control block."""
+        me = me or Identity(self.certs.router_cert, self.certs.router_key)
         return {
             "transport": {
-                "link": {"tls": {"listen_certificate": str(self.certs.router_cert),
-                                 "listen_private_key": str(self.certs.router_key),
+                "link": {"tls": {"listen_certificate": str(me.cert),
+                                 "listen_private_key": str(me.key),
                                  "root_ca_certificate": str(self.certs.ca_cert),
                                  "enable_mtls": True}},  # a client must show a cert of the CA
-                "auth": {"usrpwd": {"dictionary_file": str(self.passwords)}},
+                "auth": {"usrpwd": {"dictionary_file": str(passwords or self.passwords)}},
             },
-            "access_control": access_control(self.mission, self.n_vehicles, self.autopilot,
-                                             self.optional),
+            "access_control": acl or access_control(self.mission, self.n_vehicles,
+                                                    self.autopilot, self.optional),
         }
 
     def client_extra(self, user: str | None) -> dict:
@@ -187,17 +205,12 @@ def make_certificates(dir: Path, hosts: tuple[str, ...] = ("127.0.0.1", "localho
     Zenoh's TLS client checks the address it connects to against them), and a client
     certificate per user (CN = the user: the router's access control checks it beside
     the password). Every file 0600; on failure none of the files it names is left."""
-    openssl = shutil.which("openssl")
-    if openssl is None:
-        raise RuntimeError("openssl: not found on PATH; it makes the TLS certificates of "
-                           "the secure profile")
-    if not hosts:
-        raise ValueError("hosts: expected at least one router address for the certificate")
+    openssl = _openssl_path()
+    san = _san(hosts)
     dir = _private_dir(dir)
     c = Certificates(dir / "ca-cert.pem", dir / "ca-key.pem", dir / "router-cert.pem",
                      dir / "router-key.pem",
                      {u: Identity(dir / f"{u}-cert.pem", dir / f"{u}-key.pem") for u in users})
-    san = ",".join(f"{'IP' if _is_ip(h) else 'DNS'}:{h}" for h in hosts)
     try:
         _openssl(openssl, "req", "-x509", *EC_KEY, "-keyout", c.ca_key, "-out", c.ca_cert,
                  "-days", days, "-sha256", "-subj", "/CN=smc-search CA",
@@ -213,6 +226,25 @@ def make_certificates(dir: Path, hosts: tuple[str, ...] = ("127.0.0.1", "localho
                 *(f for me in c.clients.values() for f in (me.cert, me.key)))
         raise
     return c
+
+
+def router_certificate(certs: Certificates, name: str, hosts: tuple[str, ...],
+                       days: int = 7) -> Identity:
+    """A certificate of the CA for host `name`'s router in a multi-host mission (CN = name,
+    valid for `hosts`, the addresses its clients and linked routers reach it at). It
+    shows it to those that connect to it and to the routers it connects to (mutual TLS
+    between routers), so it serves both ends of a link (serverAuth, clientAuth). Files
+    `router-NAME-{cert,key}.pem` beside the CA's; on failure neither is left."""
+    openssl, san = _openssl_path(), _san(hosts)
+    dir = certs.ca_cert.parent
+    me = Identity(dir / f"router-{name}-cert.pem", dir / f"router-{name}-key.pem")
+    try:
+        _issue(openssl, certs, me, name,
+               f"subjectAltName={san}\nextendedKeyUsage=serverAuth,clientAuth\n", days)
+    except BaseException:
+        _remove(me.cert, me.key)
+        raise
+    return me
 
 
 def write_private(path: Path, text: str) -> Path:
@@ -274,6 +306,21 @@ def _remove(*files: Path) -> None:
             f.unlink(missing_ok=True)
         except OSError:
             pass
+
+
+def _openssl_path() -> str:
+    openssl = shutil.which("openssl")
+    if openssl is None:
+        raise RuntimeError("openssl: not found on PATH; it makes the TLS certificates of "
+                           "the secure profile")
+    return openssl
+
+
+def _san(hosts: tuple[str, ...]) -> str:
+    """A router's subjectAltName: an IP or DNS name per address."""
+    if not hosts:
+        raise ValueError("hosts: expected at least one router address for the certificate")
+    return ",".join(f"{'IP' if _is_ip(h) else 'DNS'}:{h}" for h in hosts)
 
 
 def _is_ip(host: str) -> bool:
