@@ -1,8 +1,8 @@
-"""The mission log read back (`read_log`, `read_mcap`, `run_segments`): every message of
-the smc channels, at its mission time, whatever the segment is: a journal (unchunked, as a
-recorder writes it while it records, perhaps cut short by a kill), a chunked and indexed
-file (as it leaves it at a clean close), or a log of before (log times in mission seconds,
-no `clock` metadata)."""
+"""The mission log read back (`read_log`, `read_mcap`, `run_segments`, `run_of`): every
+message of the smc channels, at its mission time, whatever the segment is: a journal
+(unchunked, as a recorder writes it while it records, perhaps cut short by a kill), a
+chunked and indexed file (as it leaves it at a clean close), or a log of before (log times
+in mission seconds, no `clock` metadata)."""
 
 from __future__ import annotations
 
@@ -67,6 +67,13 @@ def run_segments(path) -> list[Path]:
         log.info("%s: left out %d segment(s) of other runs of the mission: %s", p,
                  len(other_runs), ", ".join(other_runs))
     return keep
+
+
+def run_of(path) -> tuple[str | None, str, bytes]:
+    """Which mission run a log (a segment, or a folder's mission.mcap) is of: its mission's
+    name, its run (the announced start's wall time; "" if never started) and scenario."""
+    head = _read_segment(_named(path), head_only=True)
+    return head.mission, head.run, head.scenario_text
 
 
 def _named(path) -> Path:

@@ -4,7 +4,7 @@
     smc run SCENARIO [--vehicles N] [--speed X] [--duration S] [--seed N] --out DIR [--secure]
     smc sim|run ... --live [PORT]     (the mission live in Foxglove; sim paced to --speed)
     smc run ... --hosts [--cut VEHICLE:T:S]   (hosts in network namespaces, a datalink cut)
-    smc export LOG.mcap|DIR --out DIR [--animate]
+    smc export LOG.mcap|DIR [MORE.mcap ...] --out DIR [--animate]   (hosts' logs merged)
     smc start --scenario FILE --zenoh CONFIG --mission NAME [--speed X] [--duration S]
     smc stop --zenoh CONFIG --mission NAME [--timeout S]
     smc service NAME --scenario FILE --zenoh CONFIG [--id N] [--mission NAME] [--log PATH]
@@ -92,8 +92,10 @@ def _parser() -> argparse.ArgumentParser:
     r.set_defaults(func=_lazy('run'))
 
     e = sub.add_parser("export", help="the CSV files and figures of an MCAP mission log")
-    e.add_argument("log", type=Path, help="the log (LOG.mcap: with its segments LOG.1.mcap, "
-                   "... if the recorder was restarted), or a folder holding mission.mcap")
+    e.add_argument("log", type=Path, nargs="+", help="the log (LOG.mcap: with its segments "
+                   "LOG.1.mcap, ... if the recorder was restarted), or a folder holding "
+                   "mission.mcap (and hosts/*/mission.mcap: smc run --hosts); several logs "
+                   "of one mission run are merged into one timeline, the first the primary")
     e.add_argument("--out", required=True, type=_folder)
     e.add_argument("--animate", action="store_true",
                    help="also the mission as an animation: OUT/mission.gif (mission.mp4 too "
@@ -381,17 +383,9 @@ def _cmd_evaluate_coverage(args) -> int:
 
 
 def _cmd_export(args) -> int:
-    from smc.app.export import export_mcap
-    from smc_services.recorder.mcap_log import run_segments
+    from smc.app.export import export_logs
 
-    log = args.log / "mission.mcap" if args.log.is_dir() else args.log
-    if not log.is_file():
-        print(f"smc: error: {log}: no such file", file=sys.stderr)
-        return 2
-    summary = export_mcap(log, args.out, animate=args.animate)
-    n = len(run_segments(log))
-    print(f"exported {log}{f' and {n - 1} more segment(s) of its mission run' if n > 1 else ''} "
-          f"({len(summary['vehicles'])} vehicle(s)) into {args.out}/")
+    print(export_logs(args.log, args.out, animate=args.animate))
     return 0
 
 

@@ -3,8 +3,10 @@ commands.csv (commanded trajectory), metric.csv, prior.npz and the figures.
 
 The same code serves `smc sim` (messages in memory), `smc run` and `smc export LOG.mcap`
 (messages read back from the MCAP log, which carries its scenario as an attachment; every
-segment of it, LOG.mcap, LOG.1.mcap, ..., when the recorder was restarted). With `animate`,
-the mission as an animation too (mission.gif: smc.app.animate).
+segment of it, LOG.mcap, LOG.1.mcap, ..., when the recorder was restarted). Several hosts'
+logs of one mission run (`smc export A.mcap B.mcap`, or a run folder of `smc run --hosts`
+holding hosts/*/mission.mcap) are merged into one timeline first (log_merge.merge_logs).
+With `animate`, the mission as an animation too (mission.gif: smc.app.animate).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from smc.app import plots, records
+from smc.app.errors import UsageError
 from smc.coverage import MAX_SAMPLE_GAP, CoverageState
 from smc.dynamics import wrap
 from smc.gates import Gates
@@ -33,7 +36,8 @@ from smc.messages import (
 from smc.mission import Mission
 from smc.runtime import roles
 from smc.targets import ground_truth
-from smc_services.recorder.mcap_log import read_log
+from smc_services.recorder.log_merge import OtherRun, merge_logs, run_logs
+from smc_services.recorder.mcap_log import run_segments
 
 log = logging.getLogger(__name__)
 
@@ -285,9 +289,34 @@ def tracking_summary(err: dict[int, np.ndarray] | None, units: str = "") -> str:
 
 
 def export_mcap(path, out: Path, animate: bool = False) -> dict:
-    """Every file of a mission from its log (all segments; see read_log); with `animate`,
-    the animation too."""
-    sc, messages = read_log(path)
-    mission = Mission.from_scenario(sc)
-    return write_outputs(messages, mission, out, title=f"{sc.name} (from {Path(path).name})",
-                         animate=animate)
+    """Every file of a mission from its log (all segments; see read_log), or from several
+    logs of one mission run merged (a list of them, or a run folder holding
+    hosts/*/mission.mcap; the first log is the primary: log_merge); with `animate`, the
+    animation too. The summary's `logs`: each log merged -> the messages it brought."""
+    paths = [path] if isinstance(path, str | Path) else list(path)
+    merged = merge_logs([log for p in paths for log in run_logs(p)])
+    more = f" and {len(merged.logs) - 1} more log(s)" if len(merged.logs) > 1 else ""
+    summary = write_outputs(merged.messages, Mission.from_scenario(merged.scenario), out,
+                            title=f"{merged.scenario.name} (from {Path(paths[0]).name}{more})",
+                            animate=animate)
+    summary["logs"] = dict(zip(merged.logs, merged.added, strict=True))
+    return summary
+
+
+def export_logs(paths, out: Path, animate: bool = False) -> str:
+    """`smc export`: export_mcap of these logs (or run folders); the line it says. A log
+    that is not there, or of another mission run than the first, is a UsageError."""
+    logs = [log for p in paths for log in run_logs(p)]
+    for log in logs:
+        if not log.is_file():
+            raise UsageError(f"{log}: no such file")
+    try:
+        summary = export_mcap(logs, out, animate=animate)
+    except OtherRun as e:
+        raise UsageError(f"{e}: not merged") from None
+    n = len(run_segments(logs[0]))
+    segments = f" and {n - 1} more segment(s) of its mission run" if n > 1 else ""
+    rest = [f"{log} ({k} message(s) only there)" for log, k in summary["logs"].items()][1:]
+    merged = f", merged with {', '.join(rest)}" if rest else ""
+    return (f"exported {logs[0]}{segments}{merged} ({len(summary['vehicles'])} vehicle(s)) "
+            f"into {out}/")

@@ -6,6 +6,13 @@ veth; every service a client of its own host's router on the host's loopback. Th
 launcher (the station) stays outside the namespaces and reaches the ground router by a
 Unix socket, the one endpoint a filesystem shares across network namespaces.
 
+Each vehicle host keeps its own log too: a recorder of that vehicle's keys alone
+(`recorder_of`: recorder-uavI, id I + 1, `--vehicle I`) writes OUT/hosts/uavI/mission.mcap,
+so what the vehicle did while its link was down is on record; `smc export OUT` merges it
+with the ground's OUT/mission.mcap. The launcher waits for it as for the mission's services
+(`smc start` in a deployment does not: it is no role of the table) and stops it with the
+recorders, last.
+
 `--cut VEHICLE:T:SECONDS` takes that vehicle's link down at mission time T for SECONDS.
 Zenoh's transport lease (LEASE_MS) decides how soon each side sees a cut link (the
 vehicle's liveliness vanishes at the ground, the coordinator replans without it); the
@@ -22,7 +29,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from smc.launch.launcher import ProcessMission
+from smc.launch.launcher import READY_TIMEOUT, ProcessMission
 from smc.launch.netns import Netns
 from smc.launch.processes import LaunchError
 from smc.runtime import rate_limits, roles
@@ -63,7 +70,16 @@ def host_of(name: str) -> str:
             return f"uav{name.rsplit('-', 1)[1]}"
     if name.startswith("mavlink-sim-"):  # the autopilot flies with its vehicle
         return f"uav{name.rsplit('-', 1)[1]}"
+    if name.startswith("recorder-uav"):  # a vehicle host's own log
+        return name.removeprefix("recorder-")
     return "ground"
+
+
+def recorder_of(vehicle: int) -> tuple[str, int]:
+    """The process name and id of the recorder on board `vehicle`'s host: recorder-uavI,
+    id I + 1, so that its liveliness token and Health are apart from the ground recorder's
+    (id 0; smc_services.recorder.recorded checks the id against its --vehicle)."""
+    return f"recorder-uav{vehicle}", vehicle + 1
 
 
 class HostsMission(ProcessMission):
@@ -107,6 +123,8 @@ class HostsMission(ProcessMission):
         client = zb.write_config(hosts / "client.json5", zb.client_config(local, **lease))
         self.launch.client_configs = {roles.process_name(r, i): client
                                       for r, i in self.launch.expected()}
+        self.launch.client_configs.update({recorder_of(i)[0]: client for i in range(n)})
+        self.logs = {i: hosts / f"uav{i}" / "mission.mcap" for i in range(n)}  # on board
         # the station's, and any outside client's (smc topic): the ground's Unix socket
         self.launch.client_config = zb.write_config(
             out / "zenoh-client.json5", zb.client_config(f"unixsock-stream/{self.socket}"))
@@ -128,6 +146,18 @@ class HostsMission(ProcessMission):
         for i in self._sim_links:
             self.launch.prefix[f"mavlink-sim-{i}"] = self.net.prefix(f"uav{i}")
         super().start_services()
+        for i, log in self.logs.items():
+            name, ident = recorder_of(i)
+            self.launch.prefix[name] = self.net.prefix(host_of(name))
+            self.launch.spawn_service("recorder", ident, name=name, log=log,
+                                      more=("--vehicle", str(i)))
+
+    def wait_alive(self, want: set[str] | None = None, timeout: float = READY_TIMEOUT,
+                   stop_event: threading.Event | None = None) -> bool:
+        """As ProcessMission's, the hosts' own recorders awaited too (by default)."""
+        want = want or {self.keys.alive(r, i) for r, i in self.launch.expected()} | {
+            self.keys.alive("recorder", recorder_of(i)[1]) for i in self.logs}
+        return super().wait_alive(want, timeout, stop_event)
 
     def _wait_router(self, host: str, proc, timeout: float = 15.0) -> None:
         """Until the host's router takes connections on its loopback (inside its namespace)."""

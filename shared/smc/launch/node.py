@@ -51,6 +51,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mission", default="default", help="mission name: the key namespace")
     p.add_argument("--log", help="recorder: MCAP log to write (each mission run, and a "
                    "restart, adds a segment)")
+    p.add_argument("--vehicle", type=int, default=None,
+                   help="recorder: record only that vehicle's keys (the log of its own host; "
+                   "run it as --id VEHICLE+1, 0 being the ground recorder's)")
     p.add_argument("--max-segment-mb", type=_megabytes, default=None,
                    help="recorder: begin the log's next segment past this size (MB, "
                    "default 256)")
@@ -296,7 +299,7 @@ def _options(args, first_run: bool) -> dict:
     if not args.log:
         return {}
     options = {"path": args.log, "first_run": first_run}
-    for name in ("max_segment_mb", "max_log_mb"):
+    for name in ("max_segment_mb", "max_log_mb", "vehicle"):
         if getattr(args, name, None) is not None:
             options[name] = getattr(args, name)
     return options

@@ -1,7 +1,7 @@
 """The processes of a mission on this machine: each started with its output in
 DIR/logs/NAME.log (the folder 0700, the log 0600), watched, respawned after a kill, and
-stopped in order (vehicles, then coordinator and fusion, the recorder last, the router
-after it); free ports and waiting for the router's."""
+stopped in order (vehicles, then coordinator and fusion, the recorders last, the routers
+after them); free ports and waiting for the router's."""
 
 from __future__ import annotations
 
@@ -101,8 +101,12 @@ class Launch:
                                        restarts=restarts)
         return proc
 
-    def spawn_service(self, role: str, ident: int) -> Proc:
-        name = process_name(role, ident)
+    def spawn_service(self, role: str, ident: int, *, name: str | None = None,
+                      log: Path | None = None, more: tuple[str, ...] = ()) -> Proc:
+        """Start a service of the mission; `name` (its process name, by default the role's),
+        `log` (a recorder's, by default DIR/mission.mcap) and `more` options for a process
+        beyond the roles' table (a vehicle host's own recorder: hosts_mission.py)."""
+        name = name or process_name(role, ident)
         argv = ["-m", roles.role(role).module, "--scenario", str(self.scenario_path),
                 "--zenoh", str(self.client_config_for(name)), "--id", str(ident),
                 "--mission", self.mission]
@@ -111,10 +115,10 @@ class Launch:
         if role == "autopilot-bridge":
             argv += ["--mavlink", self.mavlink[ident]]
         if role == "recorder":  # a restart (respawn) adds a segment to this log
-            argv += ["--log", str(self.mcap)]
+            argv += ["--log", str(log or self.mcap)]
         if role == "viewer":
             argv += ["--port", str(self.live)]
-        return self.spawn(name, argv, role, ident)
+        return self.spawn(name, [*argv, *more], role, ident)
 
     def respawn(self, name: str) -> Proc:
         """Start a process that has exited (killed, crashed) again, with the same role, id,
@@ -165,7 +169,8 @@ class Launch:
         # then every other service (the viewer), and what stands in for an autopilot
         # (mavlink-sim): after its bridge, as a real aircraft outlives its companion computer
         self.stop([n for n, p in self.procs.items() if p.role not in ("recorder", "router")])
-        self.stop(["recorder"])  # last, so it records everything the others said
+        # last, so they record everything the others said (the ground's, and any host's)
+        self.stop([n for n, p in self.procs.items() if p.role == "recorder"])
         self.stop([n for n, p in self.procs.items() if p.role == "router"])  # hosts' too
 
 
