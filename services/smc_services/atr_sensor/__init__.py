@@ -6,7 +6,9 @@
                                                  real autopilot flies the vehicle)
     publishes   smc/<m>/sensor/<id>/look         Look: footprint (circle of radius R) and its
                                                  detections, also when there are none;
-                                                 each again with the next `repeats` looks
+                                                 each again with the next `repeats` looks;
+                                                 the last LOOK_HISTORY s of them kept for
+                                                 fusion to recover after a partition
     parameters  [sensor] radius, look_rate, p_detect (and zones), position_noise,
                 p_class_correct, false_alarm_rate, repeats; [targets] the ground truth
 
@@ -21,11 +23,15 @@ restart count, so it does not repeat the looks it already made.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 from smc.messages import Detection, Look, TruePose, VehicleState
 from smc.runtime.service import Context, Service
 from smc.targets import detection_probability, ground_truth, look_detections
+
+LOOK_HISTORY = 120.0  # s of mission time: the looks (copies too) kept for a recovering
+# fusion, replayed once a vehicle's datalink returns (smc.runtime.bus: declare_publisher)
 
 
 class AtrSensor(Service):
@@ -44,6 +50,8 @@ class AtrSensor(Service):
         self.stale = max(0.5, 3.0 / m.scenario.vehicle_sim.state_rate)  # s without a pose
         self.seq = 0
         self.recent: deque[Look] = deque(maxlen=self.spec.repeats)  # sent again next look
+        ctx.bus.declare_publisher(ctx.keys.look(ctx.ident), history=math.ceil(
+            LOOK_HISTORY * self.spec.look_rate) * (self.spec.repeats + 1))
         ctx.bus.subscribe(ctx.keys.truth(ctx.ident), TruePose,
                           self.gated(ctx.gates.state, self.on_pose))
         ctx.bus.subscribe(ctx.keys.state(ctx.ident), VehicleState,

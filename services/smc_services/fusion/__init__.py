@@ -10,6 +10,15 @@
 Per track: association by Mahalanobis gating, location by RLS (filterpy), detection by
 SPRT over every covering look, class by Bayes, and the weight of eq. 30.
 
+Late looks: over Zenoh fusion subscribes with recovery, so the looks a vehicle made while
+its datalink was down come once it is back, replayed from its host (the sensor keeps
+LOOK_HISTORY of them), older than looks fused since. Each look is fused once (FusedSeqs,
+per sensor), in whatever order it comes: nothing here depends on a look's time (the
+targets stand still), RLS with no process noise is least squares over every detection
+(the order changes only rounding), and an SPRT statistic is a sum. What order does change
+is what a look is compared with: it is associated and weighed against the tracks as they
+are when it comes, not as they were when it was taken (better estimates, if anything).
+
 Restarts: with a state folder the tracks (estimates, covariances, SPRT statistics, class
 posteriors, ids) are checkpointed with every TargetBeliefs published, just before it, so
 a restarted fusion publishes the tracks the dead one last told, with a higher seq. Looks
@@ -18,7 +27,7 @@ that arrive while it is down are lost (their evidence is missing from the SPRT).
 
 from __future__ import annotations
 
-from collections import deque
+import math
 
 import numpy as np
 
@@ -27,6 +36,8 @@ from smc.belief import Tracker, TrackerConfig, WeightThresholds
 from smc.messages import Look, TargetBelief, TargetBeliefs
 from smc.runtime.service import Context, Service
 from smc.targets import detection_probability
+from smc_services.atr_sensor import LOOK_HISTORY
+from smc_services.fusion.fused_seqs import FusedSeqs
 
 
 def tracker_for(scenario) -> Tracker:
@@ -54,11 +65,15 @@ class Fusion(Service):
         self.seq = 0
         self._started = False
         self._last: TargetBeliefs | None = None
-        # the seqs of each sensor's latest looks: a look comes more than once (repeats)
-        self.seen: dict[int, deque[int]] = {}
-        self._keep = 4 * (ctx.mission.scenario.sensor.repeats + 1) + 8
+        # the seqs of each sensor's looks fused: a look comes more than once (repeats),
+        # and late (replayed after a partition), as far back as the sensor keeps them
+        self.seen: dict[int, FusedSeqs] = {}
+        sensor = ctx.mission.scenario.sensor
+        self._span = math.ceil(LOOK_HISTORY * sensor.look_rate) + sensor.repeats + 8
         self.duplicates = 0
-        ctx.bus.subscribe(ctx.keys.look(), Look, self.gated(ctx.gates.look, self.on_look))
+        self.late = 0  # looks fused after a newer one of their sensor (replayed, reordered)
+        ctx.bus.subscribe(ctx.keys.look(), Look, self.gated(ctx.gates.look, self.on_look),
+                          recover=True)
 
     def start(self) -> None:
         self._restore()
@@ -80,8 +95,8 @@ class Fusion(Service):
         try:
             self.tracker.load_state_dict(r.data["tracker"])
             seq, looks = int(r.data["seq"]), int(r.data["looks"])
-            seen = {int(i): deque((int(q) for q in qs), maxlen=self._keep)
-                    for i, qs in r.data.get("seen", {}).items()}
+            seen = {int(i): FusedSeqs.from_state(self._span, d)
+                    for i, d in r.data.get("seen", {}).items()}
         except (KeyError, TypeError, ValueError) as e:
             self.ctx.log.warning("checkpoint unusable (%s): clean start", e)
             return
@@ -94,15 +109,22 @@ class Fusion(Service):
     def on_look(self, key: str, look: Look) -> None:
         if not self._started:  # a restarted fusion hears looks before its clock runs
             return
-        seen = self.seen.setdefault(look.vehicle, deque(maxlen=self._keep))
-        if look.seq in seen or (len(seen) == seen.maxlen and look.seq < min(seen)):
-            self.duplicates += 1  # a copy of a look already fused (or one too old to tell)
+        seen = self.seen.get(look.vehicle)
+        if seen is None:
+            seen = self.seen[look.vehicle] = FusedSeqs(self._span)
+        late = look.seq < seen.newest
+        if not seen.add(look.seq):
+            self.duplicates += 1  # a copy of a look already fused (or one given up)
             return
-        seen.append(look.seq)
+        self.late += late
         self.looks += 1
         dets = [(d.x, d.y, d.adversarial) for d in look.detections]
         if self.tracker.process_look(look.x, look.y, look.radius, dets):
             self.publish()
+
+    def stop(self) -> None:
+        self.ctx.log.info("fused %d looks (%d late: after a newer one of their sensor); "
+                          "%d copies not fused again", self.looks, self.late, self.duplicates)
 
     def publish(self) -> None:
         tracks = [TargetBelief(
@@ -113,7 +135,7 @@ class Fusion(Service):
         if self.ctx.state is not None:
             self.ctx.checkpoint({"seq": self.seq, "looks": self.looks,
                                  "tracker": self.tracker.state_dict(),
-                                 "seen": {i: list(q) for i, q in self.seen.items()}})
+                                 "seen": {i: q.state() for i, q in self.seen.items()}})
         self._last = TargetBeliefs(seq=self.seq, t=self.ctx.clock.now(), tracks=tracks)
         self.ctx.bus.publish(self.ctx.keys.targets(), self._last)
         self.seq += 1

@@ -29,8 +29,18 @@ class Bus(ABC):
         """Publish a message Struct on a concrete key."""
 
     @abstractmethod
-    def subscribe(self, keyexpr: str, kind: type, handler: Handler) -> None:
-        """Call handler(key, msg) for every valid message of `kind` on keys matching keyexpr."""
+    def declare_publisher(self, key: str, *, history: int) -> None:
+        """Keep this node's last `history` messages on `key` for the subscribers that
+        recover (subscribe(..., recover=True)): after a partition (a datalink down) they
+        get what they missed, in order, once each. publish() on it as on any key."""
+
+    @abstractmethod
+    def subscribe(self, keyexpr: str, kind: type, handler: Handler, *,
+                  recover: bool = False) -> None:
+        """Call handler(key, msg) for every valid message of `kind` on keys matching keyexpr.
+        recover: also what a publisher that keeps history (declare_publisher) said while
+        it was out of reach, once the link returns, in its order; a late message may then
+        be older than ones already handled."""
 
     @abstractmethod
     def declare_queryable(self, key: str, answer: Answer) -> None:

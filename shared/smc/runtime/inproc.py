@@ -169,7 +169,12 @@ class InProcBus(Bus):
         """Put arbitrary bytes on the network (for tests of bad input)."""
         self.sim._publish(key, data)
 
-    def subscribe(self, keyexpr: str, kind: type, handler: Handler) -> None:
+    def declare_publisher(self, key: str, *, history: int) -> None:
+        """Nothing to keep: the simulated network has no partitions to recover from."""
+
+    def subscribe(self, keyexpr: str, kind: type, handler: Handler, *,
+                  recover: bool = False) -> None:
+        # recover: nothing to replay (no partitions; what `[network] loss` drops is lost)
         self.sim._subscribe((keyexpr, kind, handler, self))
 
     def declare_queryable(self, key: str, answer: Answer) -> None:

@@ -17,6 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import zenoh
+import zenoh.ext
 
 from smc.messages import (
     ENCODING,
@@ -44,6 +45,8 @@ DEPTH: dict[type | None, int] = {TrajectoryCommand: 1, TruePose: 1, TargetBelief
                                  MissionStart: 1, VehicleState: 8, MissionStatus: 16,
                                  Health: 4, Look: 64, None: 4096}
 DEFAULT_DEPTH = 16
+RECOVER_DEPTH = 4096  # a recovering subscription's replay comes in one burst: room for it
+HEARTBEAT = 1.0  # s: a history keeper says its last seq if it changed (a lost last sample)
 BATCH = 64  # samples a loop turn takes from one mailbox before timers get a look in
 
 
@@ -257,11 +260,31 @@ class ZenohBus(Bus):
                 congestion_control=zenoh.CongestionControl.BLOCK, express=self.express)
         pub.put(data)
 
-    def subscribe(self, keyexpr: str, kind: type | None, handler: Handler) -> None:
+    def declare_publisher(self, key: str, *, history: int) -> None:
+        """Zenoh's advanced publisher (zenoh-ext): its last `history` samples cached and
+        answered from this process, each numbered (sample miss detection, a sporadic
+        HEARTBEAT), its presence a liveliness token under `key/@adv/pub/...`, so that a
+        recovering subscriber asks it for what it missed once a link returns."""
+        if history < 1:
+            raise ValueError(f"history of {key}: expected at least 1 sample, got {history}")
+        if key in self._pubs:
+            raise ValueError(f"{key}: already declared (declare it before publishing)")
+        self._pubs[key] = zenoh.ext.declare_advanced_publisher(
+            self.session, key, encoding=zenoh.Encoding(ENCODING),
+            congestion_control=zenoh.CongestionControl.BLOCK, express=self.express,
+            cache=zenoh.ext.CacheConfig(max_samples=history),
+            sample_miss_detection=zenoh.ext.MissDetectionConfig(sporadic_heartbeat=HEARTBEAT),
+            publisher_detection=True)
+
+    def subscribe(self, keyexpr: str, kind: type | None, handler: Handler, *,
+                  recover: bool = False) -> None:
         """Samples are decoded where they arrive (what fails is counted there and never
         queued), then wait in a bounded mailbox (smc.runtime.mailbox) of DEPTH[kind] per
-        key, served to the loop a batch at a time, keys in turn."""
-        box = Mailbox(DEPTH.get(kind, DEFAULT_DEPTH))
+        key, served to the loop a batch at a time, keys in turn. recover: Zenoh's advanced
+        subscriber asks an advanced publisher's cache for what it missed (a gap in its
+        numbers, a heartbeat ahead, its token back after a partition) and hands it on in
+        the publisher's order, once each; a mailbox of RECOVER_DEPTH holds the replay."""
+        box = Mailbox(RECOVER_DEPTH if recover else DEPTH.get(kind, DEFAULT_DEPTH))
         self._boxes.append((kind, box))
         post, decode, call = self.loop.post, self.codec.decode, self.loop._call
 
@@ -278,7 +301,13 @@ class ZenohBus(Bus):
             if msg is not None and box.put(key, msg):
                 post(drain)
 
-        self._declared.append(self.session.declare_subscriber(keyexpr, on_sample))
+        if recover:
+            self._declared.append(zenoh.ext.declare_advanced_subscriber(
+                self.session, keyexpr, on_sample,
+                history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+                recovery=zenoh.ext.RecoveryConfig(heartbeat=True)))
+        else:
+            self._declared.append(self.session.declare_subscriber(keyexpr, on_sample))
 
     def subscribe_raw(self, keyexpr: str, handler: Callable[[str, bytes, float], None]) \
             -> None:
