@@ -14,10 +14,10 @@ with the ground's OUT/mission.mcap. The launcher waits for it as for the mission
 recorders, last.
 
 `--cut VEHICLE:T:SECONDS` takes that vehicle's link down at mission time T for SECONDS.
-Zenoh's transport lease (LEASE_MS) decides how soon each side sees a cut link (the
-vehicle's liveliness vanishes at the ground, the coordinator replans without it); the
-vehicle router retries its connection every RETRY_MS, so it relinks within about that
-once the link is back.
+The configs are a deployment's (smc.launch.host_configs): Zenoh's transport lease
+(LEASE_MS) decides how soon each side sees a cut link (the vehicle's liveliness vanishes
+at the ground, the coordinator replans without it), and a vehicle router tries its link
+again every half second at most, so it relinks within about that once the link is back.
 """
 
 from __future__ import annotations
@@ -29,16 +29,15 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from smc.launch.host_configs import host_configs
+from smc.launch.hosts import Hosts
 from smc.launch.launcher import READY_TIMEOUT, ProcessMission
 from smc.launch.netns import Netns
 from smc.launch.processes import LaunchError
-from smc.runtime import rate_limits, roles
+from smc.runtime import roles
 from smc.runtime import zenoh_bus as zb
 
 PORT = 7447  # every host's router, inside its own namespace
-LEASE_MS = 3000  # a link silent this long is closed (Zenoh's default: 10 s)
-KEEP_ALIVE = 4  # keep-alives per lease
-RETRY_MS = 500  # a vehicle router's reconnection period once its link is lost
 
 
 @dataclass(frozen=True)
@@ -101,29 +100,22 @@ class HostsMission(ProcessMission):
         hosts = out / "hosts"
         hosts.mkdir(mode=0o700, exist_ok=True)
         self.socket = hosts / "ground.sock"
-        limits = rate_limits.downsampling(self.scenario, self.keys, n,
-                                          self.launch.speed, self.launch.autopilot)
-        lease = {"transport": {"link": {"tx": {"lease": LEASE_MS,
-                                               "keep_alive": KEEP_ALIVE}}}}
-        local = f"tcp/127.0.0.1:{PORT}"
-        self.router_configs = {"ground": zb.write_config(
-            hosts / "router-ground.json5", zb.router_config(
-                f"tcp/0.0.0.0:{PORT}", listen={"endpoints": [
-                    f"tcp/0.0.0.0:{PORT}", f"unixsock-stream/{self.socket}"]},
-                downsampling=limits, **lease))}
-        ground = f"tcp/{self.net.address('ground')}:{PORT}"
-        for i in range(n):
-            h = f"uav{i}"
-            self.router_configs[h] = zb.write_config(hosts / f"router-{h}.json5", zb.router_config(
-                local, connect={"endpoints": [ground], "timeout_ms": -1,
-                                "exit_on_failure": False,
-                                "retry": {"period_init_ms": RETRY_MS, "period_max_ms": RETRY_MS,
-                                          "period_increase_factor": 1.0}},
-                downsampling=limits, **lease))
-        client = zb.write_config(hosts / "client.json5", zb.client_config(local, **lease))
-        self.launch.client_configs = {roles.process_name(r, i): client
-                                      for r, i in self.launch.expected()}
-        self.launch.client_configs.update({recorder_of(i)[0]: client for i in range(n)})
+        # each host's configs as a deployment's (smc deploy config): the same routers,
+        # links, lease and rate limits, at the namespaces' addresses
+        self.hosts = Hosts.of_mission(
+            self.keys.mission, n, [self.net.address(h) for h in self.net.hosts], PORT,
+            autopilot=self.launch.autopilot, optional=self.launch.optional,
+            speed=self.launch.speed, scenario=str(self.launch.scenario_path))
+        configs = host_configs(self.hosts)
+        # ...and the ground's router on a Unix socket too, for the station out here
+        configs["ground"].router["listen"]["endpoints"].append(f"unixsock-stream/{self.socket}")
+        self.router_configs = {h: zb.write_config(hosts / f"router-{h}.json5", hc.router)
+                               for h, hc in configs.items()}
+        clients = {h: zb.write_config(hosts / f"client-{h}.json5", hc.client)
+                   for h, hc in configs.items()}
+        names = [roles.process_name(r, i) for r, i in self.launch.expected()]
+        names += [recorder_of(i)[0] for i in range(n)]  # the on-board recorders
+        self.launch.client_configs = {name: clients[host_of(name)] for name in names}
         self.logs = {i: hosts / f"uav{i}" / "mission.mcap" for i in range(n)}  # on board
         # the station's, and any outside client's (smc topic): the ground's Unix socket
         self.launch.client_config = zb.write_config(
