@@ -27,6 +27,7 @@ import math
 from collections import deque
 
 from smc.messages import Detection, Look, TruePose, VehicleState
+from smc.runtime import roles
 from smc.runtime.service import Context, Service
 from smc.targets import detection_probability, ground_truth, look_detections
 
@@ -50,8 +51,9 @@ class AtrSensor(Service):
         self.stale = max(0.5, 3.0 / m.scenario.vehicle_sim.state_rate)  # s without a pose
         self.seq = 0
         self.recent: deque[Look] = deque(maxlen=self.spec.repeats)  # sent again next look
-        ctx.bus.declare_publisher(ctx.keys.look(ctx.ident), history=math.ceil(
-            LOOK_HISTORY * self.spec.look_rate) * (self.spec.repeats + 1))
+        for key in roles.role(self.role).kept(ctx.keys, ctx.ident):  # its look key
+            ctx.bus.declare_publisher(key, history=math.ceil(
+                LOOK_HISTORY * self.spec.look_rate) * (self.spec.repeats + 1))
         ctx.bus.subscribe(ctx.keys.truth(ctx.ident), TruePose,
                           self.gated(ctx.gates.state, self.on_pose))
         ctx.bus.subscribe(ctx.keys.state(ctx.ident), VehicleState,

@@ -51,6 +51,7 @@ from smc.runtime.bus import Keys
 MEET = ["declare_subscriber", "declare_queryable", "query", "declare_liveliness_subscriber",
         "liveliness_query"]  # every service may listen and ask, in both directions
 DELIVER = ["put", "delete", "reply", "liveliness_token"]  # every service may receive
+ADV = "**/@adv/**"  # Zenoh's advanced pub/sub: `**` matches no verbatim chunk (`@adv`)
 EC_KEY = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]  # P-256
 
 
@@ -66,7 +67,13 @@ def writes(keys: Keys, role: str, ident: int = 0) -> dict[str, list[str]]:
     put = roles.role(role).publishes(keys, ident)
     if role == "station":  # announces the start, answers late joiners' queries for it
         return {"put": put, "reply": [keys.start()]}
-    return {k: v for k, v in {"put": put, "liveliness_token": [keys.alive(role, ident)]}.items()
+    # a key kept with history (roles.Role.kept, Bus.declare_publisher): Zenoh's advanced
+    # publisher puts heartbeats, declares a token and answers from its cache under
+    # KEY/@adv/...
+    kept = roles.role(role).kept
+    adv = [f"{k}/@adv/**" for k in (kept(keys, ident) if kept else [])]
+    return {k: v for k, v in {"put": put + adv, "reply": adv,
+                              "liveliness_token": [keys.alive(role, ident), *adv]}.items()
             if v}
 
 
@@ -90,8 +97,8 @@ def acl_block(parties: dict[str, tuple[dict, dict[str, list[str]]]]) -> dict:
     `writes` gives it). Every party may meet and receive (MEET, DELIVER); nobody else
     anything. (smc.launch.host_security gives a linked router's link a party of its own.)"""
     rules = [
-        _rule("meet", MEET, ["**"], ["ingress", "egress"]),
-        _rule("deliver", DELIVER, ["**"], ["egress"]),
+        _rule("meet", MEET, ["**", ADV], ["ingress", "egress"]),
+        _rule("deliver", DELIVER, ["**", ADV], ["egress"]),
     ]
     subjects = [{"id": who, **props} for who, (props, _) in parties.items()]
     policies = [{"id": "services", "rules": ["meet", "deliver"], "subjects": list(parties)}]

@@ -24,6 +24,9 @@ class Role:
     # simulator) or "mavlink" (a bridge to an autopilot); None: in every mission
     autopilot: str | None = None
     optional: bool = False  # in a mission only when asked for (the live view: --live)
+    # of those, the keys it publishes with history (Bus.declare_publisher: Zenoh's advanced
+    # publisher, whose cache a subscriber recovers from after a partition)
+    kept: Callable[[Keys, int], list[str]] | None = None
 
 
 AUTOPILOTS = ("sim", "mavlink")  # how a mission's vehicles are flown
@@ -44,7 +47,7 @@ ROLES: tuple[Role, ...] = (
          lambda k, i: [k.state(i), k.autopilot(i), k.health("autopilot-bridge", i)],
          "mavlink"),
     Role("atr-sensor", True, "smc_services.atr_sensor",
-         lambda k, i: [k.look(i), k.health("atr-sensor", i)]),
+         lambda k, i: [k.look(i), k.health("atr-sensor", i)], kept=lambda k, i: [k.look(i)]),
     Role("viewer", False, "smc_services.viewer", lambda k, i: [k.health("viewer", i)],
          optional=True),
 )
@@ -62,8 +65,9 @@ def role(name: str) -> Role:
 
 
 def process_name(name: str, ident: int = 0) -> str:
-    """A process's name (and Zenoh user): "coordinator", "vehicle-sim-1"."""
-    return f"{name}-{ident}" if role(name).per_vehicle else name
+    """A process's name (and Zenoh user): "coordinator", "vehicle-sim-1"; a mission-wide
+    role's other instances by their id too ("recorder-2": a vehicle host's own log)."""
+    return f"{name}-{ident}" if role(name).per_vehicle or ident else name
 
 
 def services(n_vehicles: int, autopilot: str = "sim",
