@@ -67,7 +67,7 @@ def test_a_cut_vehicle_rejoins_and_the_others_keep_being_replanned(tmp_path):
          "--out", str(out), "--quiet"], capture_output=True, text=True, timeout=280,
         stdin=subprocess.DEVNULL)
     assert _leftovers() == [], "namespaces left behind"
-    assert p.returncode in (0, 1), p.stderr  # 1: vehicle 1's states short, said so
+    assert p.returncode == 0, p.stderr  # the on-board log filled the cut (merged export)
     _, messages = read_log(out / "mission.mcap")
     states = {v: [m for _, _, m in messages if isinstance(m, VehicleState) and m.vehicle == v]
               for v in range(3)}

@@ -247,7 +247,8 @@ def run(args) -> int:
         return errors.MISSION_FAILED
     wall = time.perf_counter() - wall
     bar.close()
-    summary = export_mcap(launch.mcap, out)
+    # with --hosts, the vehicle hosts' own logs merged in (what they did while cut off)
+    summary = export_mcap(out if getattr(args, "hosts", False) else launch.mcap, out)
     phi = summary["phi"]
     phi_text = f"phi {phi[0]:.3g} -> {phi[-1]:.3g}" if len(phi) else "no metric"
     flown = min(duration, summary["flown"]) if interrupted else duration
