@@ -6,17 +6,20 @@ Everything the run made (namespaces, links) is gone afterwards, also when it fai
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from test_cli_run import children_of
 
 from smc import scenario as scenarios
 from smc.launch.netns import Netns, NetnsError, namespaces
-from smc.messages import MissionStatus, TrajectoryCommand, VehicleState
+from smc.messages import Look, MissionStatus, TrajectoryCommand, VehicleState
 from smc.mission import Mission
+from smc_services.recorder.log_merge import merge_logs, run_logs
 from smc_services.recorder.mcap_log import read_log
 
 BIN = Path(sys.executable).parent
@@ -59,38 +62,60 @@ def test_without_root_hosts_is_a_usage_error(tmp_path):
 @needs_root
 @pytest.mark.zenoh
 @pytest.mark.timeout(300)
-def test_a_cut_vehicle_rejoins_and_the_others_keep_being_replanned(tmp_path):
+def test_a_cut_vehicle_loiters_on_board_rejoins_and_nothing_it_did_is_lost(tmp_path):
+    """3 vehicle hosts, vehicle 1's datalink cut for 10 s mid-mission (issue 15)."""
     out = tmp_path / "run"
     p = subprocess.run(
-        [str(BIN / "smc"), "run", "bimodal", "--vehicles", "3", "--speed", f"{SPEED:g}",
+        [str(BIN / "smc"), "run", "search", "--vehicles", "3", "--speed", f"{SPEED:g}",
          "--duration", f"{DURATION:g}", "--hosts", "--cut", f"1:{CUT_AT:g}:{CUT_FOR:g}",
          "--out", str(out), "--quiet"], capture_output=True, text=True, timeout=280,
         stdin=subprocess.DEVNULL)
     assert _leftovers() == [], "namespaces left behind"
+    assert not children_of(out)
     assert p.returncode == 0, p.stderr  # the on-board log filled the cut (merged export)
-    _, messages = read_log(out / "mission.mcap")
-    states = {v: [m for _, _, m in messages if isinstance(m, VehicleState) and m.vehicle == v]
-              for v in range(3)}
+    sc = scenarios.load("search")
+    mission = Mission.from_scenario(sc, vehicles=3)
     back = CUT_AT + CUT_FOR
-    # the cut vehicle was heard before and after the cut, not in it (what it did on board
-    # meanwhile is its own host's to log)
-    t1 = np.array([s.t for s in states[1]])
+    # the ground heard vehicle 1 before and after the cut, not in it
+    _, ground = read_log(out / "mission.mcap")
+    t1 = np.array([m.t for _, _, m in ground if isinstance(m, VehicleState) and m.vehicle == 1])
     assert (t1 < CUT_AT).any() and (t1 > back).any()
     assert not ((t1 > CUT_AT + 1.0) & (t1 < back - 1.0)).any()
-    # ...and is back within 5 s of its link, commanded again and tracking
+    # ...and within 5 s of its link it is heard, commanded and tracking again
     assert t1[t1 > back].min() < back + 5.0
-    commands = [m for _, _, m in messages if isinstance(m, TrajectoryCommand)]
+    commands = [m for _, _, m in ground if isinstance(m, TrajectoryCommand)]
     again = [c.issued for c in commands if c.vehicle == 1 and c.issued > back]
     assert again and min(again) < back + 5.0
-    fence = Mission.from_scenario(scenarios.load("bimodal"), vehicles=3).vehicle_fence
-    assert all(fence.contains_point(s.x, s.y) for s in states[1])
     # the others were replanned through the cut: a command for each every replan period
     for v in (0, 2):
         issued = sorted(c.issued for c in commands if c.vehicle == v
                         and CUT_AT <= c.issued <= back)
         assert len(issued) >= CUT_FOR - 2 and max(np.diff(issued)) < 2.5, (v, issued)
-    status = [m for _, _, m in messages if isinstance(m, MissionStatus)]
+    status = [m for _, _, m in ground if isinstance(m, MissionStatus)]
     assert all(0 in s.live and 2 in s.live for s in status if 5.0 < s.t < DURATION - 2)
+    # on board, merged: its whole track, looping in its fence on its last command's
+    # end (stale: loiter) while cut off, tracking again after; every look it made
+    merged = merge_logs(run_logs(out))
+    states = [m for _, _, m in merged.messages if isinstance(m, VehicleState)
+              and m.vehicle == 1 and m.t <= DURATION]
+    t = np.array([s.t for s in states])
+    period = 1.0 / sc.vehicle_sim.state_rate
+    assert t.min() < 1.0 and t.max() > DURATION - 1.0
+    assert np.diff(t).max() <= 2 * period + 1e-6, np.diff(t).max()
+    cut_off = [s for s in states if CUT_AT + 5.0 < s.t < back]
+    assert cut_off and {s.mode for s in cut_off} == {"loiter"}
+    assert all(mission.vehicle_fence.contains_point(s.x, s.y) for s in states)
+    assert "tracking" in {s.mode for s in states if back < s.t < back + 5.0}
+    looks = sorted((m.t, m.seq) for _, _, m in merged.messages if isinstance(m, Look)
+                   and m.vehicle == 1 and m.t <= DURATION)
+    assert np.diff([lt for lt, _ in looks]).max() <= 2.0 / sc.sensor.look_rate + 1e-6
+    seqs = sorted({q for _, q in looks})
+    assert seqs == list(range(seqs[0], seqs[-1] + 1))  # none missing
+    # ...and fusion fused them: replayed from the vehicle's host once its link was back
+    made = {(m.vehicle, m.seq) for _, _, m in merged.messages if isinstance(m, Look)
+            and m.t <= DURATION - 2.0}
+    said = re.search(r"fused (\d+) looks", (out / "logs" / "fusion.log").read_text())
+    assert said and int(said.group(1)) >= len(made), (said and said.group(0), len(made))
 
 
 def _leftovers() -> list[str]:

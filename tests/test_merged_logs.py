@@ -2,8 +2,8 @@
 timeline: the recorder on board a vehicle's host records that vehicle's keys alone
 (`--vehicle I`), and a message two recorders heard is kept once, one that only the vehicle's
 log has (its states while its datalink was down) is kept. Unit level with real messages
-(an in-process mission, its ground and on-board recorders); then a real `smc run --hosts`
-with a cut (root only)."""
+(an in-process mission, its ground and on-board recorders); a real `smc run --hosts` with a
+cut, merged, is tests/test_hosts_netns.py's."""
 
 from __future__ import annotations
 
@@ -120,25 +120,3 @@ def test_a_log_of_another_mission_or_run_is_refused(flown, tmp_path):
                         str(tmp_path / "e")], capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and p.stderr.count("\n") == 1, p.stderr
     assert "not merged" in p.stderr and not (tmp_path / "e").exists()
-
-
-@pytest.mark.skipif(not ROOT, reason="smc run --hosts needs root (network namespaces)")
-@pytest.mark.zenoh
-@pytest.mark.timeout(240)
-def test_the_merged_logs_of_a_run_over_hosts_hold_the_cut_vehicles_whole_track(tmp_path):
-    out, merged = tmp_path / "run", tmp_path / "merged"
-    p = subprocess.run(
-        [str(BIN / "smc"), "run", "bimodal", "--vehicles", "2", "--hosts", "--cut", "1:10:8",
-         "--speed", "2", "--duration", "30", "--out", str(out), "--quiet"],
-        capture_output=True, text=True, timeout=220, stdin=subprocess.DEVNULL)
-    assert p.returncode in (0, 1), p.stderr  # 1: vehicle 1's states short at the ground
-    assert {q.parent.name for q in out.glob("hosts/*/mission.mcap")} == {"uav0", "uav1"}
-    e = subprocess.run([str(BIN / "smc"), "export", str(out), "--out", str(merged)],
-                       capture_output=True, text=True, timeout=120)
-    assert e.returncode == 0 and "merged with" in e.stdout, e.stderr
-    rows = np.loadtxt(merged / "trajectory.csv", delimiter=",", skiprows=1)
-    t1 = rows[rows[:, 1] == 1, 0]
-    assert t1.min() < 1.0 and t1.max() > 29.0
-    assert np.diff(t1).max() <= 2 * PERIOD + 1e-6, np.diff(t1).max()
-    ground = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)
-    assert np.diff(ground[ground[:, 1] == 1, 0]).max() > 2.0  # the ground's alone: the cut
