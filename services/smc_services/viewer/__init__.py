@@ -44,8 +44,23 @@ GRID_PERIOD = 1.0
 REGION_PERIOD = 2.0
 
 
+INGRESS_HZ = {"state": 20.0, "command": 4.0, "look": 8.0}  # wall Hz, per vehicle's key
+
+
 class Viewer(Service):
     role = "viewer"
+
+    @classmethod
+    def session_config(cls, mission, keys) -> dict:
+        """Its Zenoh session drops, in Zenoh's Rust before any Python sees them, a vehicle's
+        states, commands and looks beyond INGRESS_HZ of wall time: what a view at its rates
+        cannot show, and at x20 with 4 vehicles nine in ten states (the view took a fifth
+        of a core decoding and gating them)."""
+        per = {"state": keys.state, "command": keys.command, "look": keys.look}
+        rules = [{"key_expr": per[k](i), "freq": hz} for i in range(_fleet(mission))
+                 for k, hz in INGRESS_HZ.items()]
+        return {"downsampling": [{"id": "viewer-ingress", "flows": ["ingress"],
+                                  "messages": ["put"], "rules": rules}]}
 
     def __init__(self, ctx: Context):
         super().__init__(ctx)
@@ -73,6 +88,10 @@ class Viewer(Service):
 
     def start(self) -> None:
         every, speed = self.ctx.clock.every, self.ctx.clock.speed
+        # a state stands for the time to the next one the view hears (INGRESS_HZ): the
+        # coverage deficit counts what was flown between them
+        self.view.sample_gap = max(self.view.sample_gap,
+                                   2.0 * speed / INGRESS_HZ["state"])
         every(POSE_PERIOD * speed, lambda: self._publish(self.scene.poses))
         every(SCENE_PERIOD * speed, self.publish_scene, first=0.0)
         every(GRID_PERIOD * speed, lambda: self._publish(self.scene.grids), first=0.0)
@@ -94,6 +113,12 @@ class Viewer(Service):
         t = self.ctx.clock.now()
         wall = self.ctx.clock.wall_of(t)
         return int(round((t if wall is None else wall) * 1e9))
+
+
+def _fleet(mission) -> int:
+    """Vehicles whose keys it limits: the scenario's, and as many again (a mission may
+    fly more than its scenario lists: smc run --vehicles)."""
+    return max(2 * mission.n_vehicles, 16)
 
 
 __all__ = ["DEFAULT_PORT", "Viewer"]

@@ -89,7 +89,9 @@ def run(service_class: type[Service], args) -> int:
     try:
         mission = Mission.from_scenario(scenarios.load(args.scenario))
         keys = Keys(args.mission)
-        cfg = zb.load_config(args.zenoh)
+        # a service may have Zenoh drop, in its Rust, what it cannot use (the viewer)
+        extra = getattr(service_class, "session_config", None)
+        cfg = zb.load_config(args.zenoh, extra(mission, keys) if extra else None)
     except (scenarios.ScenarioError, ValueError, FileNotFoundError) as e:
         log.error("%s", e)
         return 2

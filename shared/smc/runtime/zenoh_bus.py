@@ -85,9 +85,10 @@ def write_config(path: Path, cfg: dict) -> Path:
     return path
 
 
-def load_config(path) -> zenoh.Config:
+def load_config(path, extra: dict | None = None) -> zenoh.Config:
     """A Zenoh config from a JSON5 file (a clear error if it is missing or malformed, or
-    if a certificate, key or password file it names is missing or damaged)."""
+    if a certificate, key or password file it names is missing or damaged), with `extra`'s
+    top-level entries set over it (a service's own ingress limits)."""
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"{p}: no such Zenoh config file")
@@ -96,6 +97,8 @@ def load_config(path) -> zenoh.Config:
     except zenoh.ZError as e:
         raise ValueError(f"{p}: not a valid Zenoh config: {e}") from None
     config_files.check(lambda name: setting(cfg, name), p)
+    for key, value in (extra or {}).items():
+        cfg.insert_json5(key, json.dumps(value))
     return cfg
 
 

@@ -68,6 +68,7 @@ class MissionView:
         self.truth: list[Target] = ground_truth(sc, mission.region, mission.seed)
         self.coverage = CoverageState(mission.basis, mission.region, mission.mu)
         self._samples: list[tuple[float, float, float]] = []  # (x, y, dt) not yet counted
+        self.sample_gap = MAX_SAMPLE_GAP  # s a state may stand for at most (coverage)
         self._prior_dirty = False
         self.mu = mission.mu  # the prior's coefficients as adapted (eq. 28)
 
@@ -107,7 +108,7 @@ class MissionView:
             return  # late or repeated: the newest stays
         if last is not None and last.mode in ("waiting", "tracking", "loiter"):
             # the last sample stands for the time until this one (as the coordinator counts)
-            self._samples.append((last.x, last.y, min(st.t - last.t, MAX_SAMPLE_GAP)))
+            self._samples.append((last.x, last.y, min(st.t - last.t, self.sample_gap)))
         v.state = st
         if not v.trail or st.t - v.trail[-1][0] >= TRAIL_PERIOD:
             v.trail.append((st.t, st.x, st.y, st.z))
