@@ -121,3 +121,39 @@ def test_a_cut_vehicle_loiters_on_board_rejoins_and_nothing_it_did_is_lost(tmp_p
 def _leftovers() -> list[str]:
     return [n for n in namespaces() if n.startswith("smc")
             and not n.startswith(f"smc{os.getpid()}-")]
+
+
+@needs_root
+@pytest.mark.zenoh
+@pytest.mark.timeout(120)
+def test_ctrl_c_leaves_no_namespace_and_a_killed_runs_are_swept(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    run = subprocess.Popen(
+        [str(BIN / "smc"), "run", "bimodal", "--vehicles", "1", "--hosts", "--out", str(out),
+         "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        stdin=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "mission.mcap").exists() and time.monotonic() < deadline:
+            time.sleep(0.2)  # the mission has started: every namespace is up
+        assert [n for n in namespaces() if n.startswith(f"smc{run.pid}-")]
+        run.send_signal(signal.SIGINT)
+        _, err = run.communicate(timeout=60)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    assert run.returncode == 130, err
+    assert not [n for n in namespaces() if n.startswith(f"smc{run.pid}-")]
+    assert not children_of(out)
+    # a run killed outright leaves its namespaces; the next run sweeps them (its pid is gone)
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    left = Netns(["ground", "uav0"], run=str(dead.pid)).up()
+    assert len([n for n in namespaces() if n.startswith(f"smc{dead.pid}-")]) == 2
+    with Netns(["ground", "uav0"]):
+        assert not [n for n in namespaces() if n.startswith(f"smc{dead.pid}-")]
+    left.made.clear()
