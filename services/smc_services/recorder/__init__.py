@@ -48,6 +48,8 @@ __all__ = ["MAX_LOG_MB", "MAX_SEGMENT_MB", "McapSink", "MemorySink", "Recorder"]
 
 MAX_SEGMENT_MB = 256.0  # a segment past this is closed, the next one begun
 MAX_LOG_MB = 4096.0  # every segment of the log together, earlier missions' included
+BACKLOG = 2048  # messages of one key that may wait for it: 10 s of a vehicle's states at
+# x20 (the default, 16, lost a tenth of a second of them when its loop stalled, loaded)
 EARLY_MAX = 10_000  # what is kept of what comes before the go, to be written at it
 LOG_FULL = "not written: the log is full (max_log_mb)"
 EARLY_FULL = f"not written: more than {EARLY_MAX} before the start"
@@ -72,8 +74,8 @@ class Recorder(Service):
         self._early: list | None = []
         self.drawn: FoxgloveChannels | None = None  # the log's Foxglove channels
         self.recorded = recorded(ctx.keys, ctx.options.get("vehicle"), ctx.ident)
-        for keyexpr in self.recorded.messages:
-            ctx.bus.subscribe(keyexpr, None, self.on_message)
+        for keyexpr in self.recorded.messages:  # every one: a stall's worth may wait
+            ctx.bus.subscribe(keyexpr, None, self.on_message, backlog=BACKLOG)
         for keyexpr in self.recorded.alive:
             ctx.bus.watch_alive(keyexpr, self.on_alive)
 

@@ -36,11 +36,12 @@ class Bus(ABC):
 
     @abstractmethod
     def subscribe(self, keyexpr: str, kind: type, handler: Handler, *,
-                  recover: bool = False) -> None:
+                  recover: bool = False, backlog: int | None = None) -> None:
         """Call handler(key, msg) for every valid message of `kind` on keys matching keyexpr.
         recover: also what a publisher that keeps history (declare_publisher) said while
         it was out of reach, once the link returns, in its order; a late message may then
-        be older than ones already handled."""
+        be older than ones already handled. backlog: how many messages of one key may wait
+        for a busy handler (default: the kind's; a recorder keeps a stall's worth)."""
 
     @abstractmethod
     def declare_queryable(self, key: str, answer: Answer) -> None:

@@ -173,7 +173,7 @@ class InProcBus(Bus):
         """Nothing to keep: the simulated network has no partitions to recover from."""
 
     def subscribe(self, keyexpr: str, kind: type, handler: Handler, *,
-                  recover: bool = False) -> None:
+                  recover: bool = False, backlog: int | None = None) -> None:
         # recover: nothing to replay (no partitions; what `[network] loss` drops is lost)
         self.sim._subscribe((keyexpr, kind, handler, self))
 

@@ -280,14 +280,14 @@ class ZenohBus(Bus):
             publisher_detection=True)
 
     def subscribe(self, keyexpr: str, kind: type | None, handler: Handler, *,
-                  recover: bool = False) -> None:
+                  recover: bool = False, backlog: int | None = None) -> None:
         """Samples are decoded where they arrive (what fails is counted there and never
         queued), then wait in a bounded mailbox (smc.runtime.mailbox) of DEPTH[kind] per
         key, served to the loop a batch at a time, keys in turn. recover: Zenoh's advanced
         subscriber asks an advanced publisher's cache for what it missed (a gap in its
         numbers, a heartbeat ahead, its token back after a partition) and hands it on in
         the publisher's order, once each; a mailbox of RECOVER_DEPTH holds the replay."""
-        box = Mailbox(RECOVER_DEPTH if recover else DEPTH.get(kind, DEFAULT_DEPTH))
+        box = Mailbox(backlog or (RECOVER_DEPTH if recover else DEPTH.get(kind, DEFAULT_DEPTH)))
         self._boxes.append((kind, box))
         post, decode, call = self.loop.post, self.codec.decode, self.loop._call
 
