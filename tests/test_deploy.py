@@ -236,7 +236,9 @@ def test_service_by_service_deployment(tmp_path):
             start(f"vehicle-sim-{i}", [str(BIN / "smc-vehicle-sim"), *common, "--id", str(i)])
             start(f"atr-sensor-{i}", [str(BIN / "smc-atr-sensor"), *common, "--id", str(i)])
         starter = subprocess.Popen(
-            [str(BIN / "smc"), "start", *common, "--speed", "20", "--duration", "30",
+            # 120 s at x20 (6 s of wall time): the second start below, a new `smc` process
+            # (seconds to start on loaded cores), comes while it runs
+            [str(BIN / "smc"), "start", *common, "--speed", "20", "--duration", "120",
              "--timeout", "90"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
             env=env, stdin=subprocess.DEVNULL)
         starters.append(starter)
