@@ -35,7 +35,6 @@ class FoxgloveChannels:
         self.scene = Scene(self.view)
         self._gates, self._write, self._now, self._wall_ns = gates, write, now, wall_ns
         self._schemas: dict[type, tuple[str, bytes]] = {}
-        self.written = self.dropped = 0
 
     def take(self, key: str, msg, now: float) -> None:
         """A message the recorder heard at mission time `now`: drawn if it passes."""
@@ -55,16 +54,14 @@ class FoxgloveChannels:
         self._draw(self.scene.vehicles)
         self._draw(self.scene.targets)
         t = self._now()
-        self._count(self._write(STATUS_TOPIC, "smc.view.MissionStatus", "jsonschema",
-                                _STATUS_SCHEMA, "json", t,
-                                json.dumps(self.scene.status()).encode()))
+        self._write(STATUS_TOPIC, "smc.view.MissionStatus", "jsonschema", _STATUS_SCHEMA,
+                    "json", t, json.dumps(self.scene.status()).encode())
 
     def _draw(self, draw) -> None:
         t = self._now()
         for topic, msg in draw(self._wall_ns(t)):
             name, data = self._schema(type(msg))
-            self._count(self._write(topic, name, "protobuf", data, "protobuf", t,
-                                    msg.encode()))
+            self._write(topic, name, "protobuf", data, "protobuf", t, msg.encode())
 
     def _schema(self, kind: type) -> tuple[str, bytes]:
         s = self._schemas.get(kind)
@@ -72,9 +69,3 @@ class FoxgloveChannels:
             schema = kind.get_schema()
             s = self._schemas[kind] = (schema.name, bytes(schema.data))
         return s
-
-    def _count(self, ok: bool) -> None:
-        if ok is False:
-            self.dropped += 1
-        else:
-            self.written += 1

@@ -96,7 +96,6 @@ class HostsMission(ProcessMission):
                                   f"{c.vehicle} in a mission of {n}")
         self.cuts = sorted(cuts, key=lambda c: c.t)
         self.net = Netns(["ground", *[f"uav{i}" for i in range(n)]])
-        self.events: list[tuple[float, str, int]] = []  # (mission t, "cut"/"restore", id)
         hosts = out / "hosts"
         hosts.mkdir(mode=0o700, exist_ok=True)
         self.socket = hosts / "ground.sock"
@@ -181,11 +180,9 @@ class HostsMission(ProcessMission):
             down = c.t <= now < c.t + c.seconds
             if down and h not in self.net.cuts:
                 self.net.cut(h)
-                self.events.append((now, "cut", c.vehicle))
             elif not down and h in self.net.cuts and not any(
                     d.vehicle == c.vehicle and d.t <= now < d.t + d.seconds for d in self.cuts):
                 self.net.restore(h)
-                self.events.append((now, "restore", c.vehicle))
 
     def close(self) -> None:
         try:
