@@ -289,7 +289,9 @@ def test_score_definitions():
                                                 belief(3, 40.0, 0.0, "confirmed", 0.9)])]
     s = score(seq, truth, 25.0)
     assert s.time_all_confirmed == 30.0 and s.found == 2 and s.found_all
-    assert s.false_confirmations == 1 and s.mislocated == 1
+    # track 3, 40 ft from target 0 that track 0 holds, is a second track shown for it: false
+    # (a duplicate, and mislocated); track 2, far from both, is false too
+    assert s.false_confirmations == 2 and s.duplicates == 1 and s.mislocated == 1
     assert not score(seq[:2], truth, 25.0).found_all
 
 

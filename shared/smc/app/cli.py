@@ -9,7 +9,8 @@
     smc stop --zenoh CONFIG --mission NAME [--timeout S]
     smc service NAME --scenario FILE --zenoh CONFIG [--id N] [--mission NAME] [--log PATH]
                      [--state DIR]
-    smc evaluate search|coverage [...] --out DIR   (seeded Monte-Carlo, docs/results.md)
+    smc evaluate search|coverage [--vehicles 1,2,4] [...] --out DIR   (seeded Monte-Carlo,
+                 docs/results.md; `smc bench` is the same command)
     smc topic list --zenoh CONFIG [--mission NAME] [--seconds S]
     smc topic echo|hz KEY --zenoh CONFIG [--mission NAME] [--seconds S] [...]
     smc check SCENARIO          (the scenario resolved, every default explicit, as TOML)
@@ -21,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 from smc import scenario as scenarios
@@ -124,17 +124,19 @@ def _parser() -> argparse.ArgumentParser:
                     help="wall seconds for every service to end it (default 30)")
     sp.set_defaults(func=_cmd_stop)
 
-    b = sub.add_parser("evaluate", help="seeded Monte-Carlo evaluation of search strategies")
+    b = sub.add_parser("evaluate", aliases=["bench"],
+                       help="seeded Monte-Carlo evaluation of search strategies")
     bsub = b.add_subparsers(dest="evaluation", required=True)
     bs = bsub.add_parser("search", help="time to find every target, per setting and strategy")
     bs.add_argument("--seeds", type=_positive_int, default=20)
     bs.add_argument("--strategies", default="smc,lawnmower,random")
     bs.add_argument("--settings", default="perfect,nominal,radius,foliage")
-    bs.add_argument("--vehicles", type=_positive_int, default=1)
+    bs.add_argument("--vehicles", type=_team_sizes, default=[1], help="team sizes, comma-"
+                    "separated (1,2,4): every cell for each, with the same seeds (default 1)")
     bs.add_argument("--workers", type=_positive_int, help="processes (default: all cores)")
     bs.add_argument("--out", required=True, type=_folder)
     bs.add_argument("--quiet", action="store_true")
-    bs.set_defaults(func=_cmd_evaluate_search)
+    bs.set_defaults(func=_lazy("search", "evaluate"))
     bc = bsub.add_parser("coverage", help="phi(t) and its decay for each strategy")
     bc.add_argument("--vehicles", default="1,4,8")
     bc.add_argument("--strategies", default="smc,lawnmower,random")
@@ -142,7 +144,7 @@ def _parser() -> argparse.ArgumentParser:
     bc.add_argument("--workers", type=_positive_int)
     bc.add_argument("--out", required=True, type=_folder)
     bc.add_argument("--quiet", action="store_true")
-    bc.set_defaults(func=_cmd_evaluate_coverage)
+    bc.set_defaults(func=_lazy("coverage", "evaluate"))
 
     sv = sub.add_parser("service", help="run one service over Zenoh (or mavlink-sim, a "
                         "simulated PX4 on a MAVLink link)")
@@ -269,6 +271,18 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _team_sizes(text: str) -> list[int]:
+    """Team sizes, comma-separated ("1,2,4"): positive integers, each once, smallest first."""
+    try:
+        sizes = [int(x) for x in text.split(",")]
+    except ValueError:
+        sizes = []
+    if not sizes or min(sizes) < 1:
+        raise argparse.ArgumentTypeError("expected team sizes, positive integers separated "
+                                         f"by commas (1,2,4), got {text!r}")
+    return sorted(set(sizes))
+
+
 def _seed(text: str) -> int:
     try:
         v = int(text)
@@ -296,12 +310,12 @@ def _positive_float(text: str) -> float:
     return v
 
 
-def _lazy(name: str):
-    """A command of smc.app.missions, imported only when it runs (`smc --help` stays fast)."""
+def _lazy(name: str, module: str = "missions"):
+    """A command of smc.app.<module>, imported only when it runs (`smc --help` stays fast)."""
     def command(args) -> int:
-        from smc.app import missions
+        from importlib import import_module
 
-        return getattr(missions, name)(args)
+        return getattr(import_module(f"smc.app.{module}"), name)(args)
 
     return command
 
@@ -334,52 +348,6 @@ def _cmd_service(args) -> int:
     from smc_services import service_class
 
     return node.run(service_class(args.name), args)
-
-
-def _choices(text: str, allowed, what: str) -> list[str]:
-    items = [x.strip() for x in text.split(",") if x.strip()]
-    bad = [x for x in items if x not in allowed]
-    if bad or not items:
-        raise SystemExit(f"smc: error: {what}: {', '.join(bad) or 'none given'}; expected "
-                         f"some of {', '.join(allowed)}")
-    return items
-
-
-def _cmd_evaluate_search(args) -> int:
-    from smc.app import experiments as ex
-
-    strategies = _choices(args.strategies, ex.STRATEGIES, "--strategies")
-    settings = _choices(args.settings, ex.SETTINGS + tuple(ex.FAULTS), "--settings")
-    jobs = [ex.Job(se, st, args.vehicles, seed) for se in settings for st in strategies
-            for seed in range(args.seeds)]
-    args.out.mkdir(parents=True, exist_ok=True)
-    wall = time.perf_counter()
-    rows = ex.run_all(jobs, workers=args.workers, progress=not args.quiet)
-    ex.write_csv(args.out / "search.csv", rows)
-    table = ex.summary_markdown(ex.summary(rows))
-    (args.out / "summary.md").write_text(table)
-    ex.cdf_figure(args.out / "search_cdf.png", rows)
-    print(table)
-    print(f"{len(jobs)} missions in {time.perf_counter() - wall:.0f} s; wrote "
-          f"{args.out}/search.csv, summary.md, search_cdf.png")
-    return 0
-
-
-def _cmd_evaluate_coverage(args) -> int:
-    from smc.app import experiments as ex
-
-    strategies = _choices(args.strategies, ex.STRATEGIES, "--strategies")
-    vehicles = [int(v) for v in _choices(args.vehicles, [str(i) for i in range(1, 65)],
-                                         "--vehicles")]
-    args.out.mkdir(parents=True, exist_ok=True)
-    results = ex.run_coverage(vehicles, strategies, args.duration, workers=args.workers,
-                              progress=not args.quiet)
-    table = ex.coverage_markdown(results)
-    (args.out / "coverage.md").write_text(table)
-    ex.coverage_figure(args.out / "coverage.png", results)
-    print(table)
-    print(f"wrote {args.out}/coverage.md, coverage.png")
-    return 0
 
 
 def _cmd_export(args) -> int:

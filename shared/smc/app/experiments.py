@@ -10,6 +10,10 @@ coordinator's strategy and the sensor setting change. Settings (all from `search
 - foliage: nominal, with foliage over about 30 % of the region where p_d = 0.3;
 - loss10, loss30, jitter1s: nominal over a faulty network (10 % or 30 % of messages lost,
   or each delayed by up to 1 s), on every link but the simulated world's own.
+
+Each mission is scored by smc.evaluation (confirmed tracks assigned one-to-one to the
+targets within R; false, duplicate and wrong-class tracks; GOSPA with c = R); `summary`
+gives the table per cell, `ratio_markdown` SMC's median time over lawnmower's.
 """
 
 from __future__ import annotations
@@ -30,7 +34,9 @@ SETTINGS = ("perfect", "nominal", "radius", "foliage")
 FAULTS = {"loss10": {"loss": 0.1}, "loss30": {"loss": 0.3}, "jitter1s": {"jitter": 1.0}}
 STRATEGIES = scenarios.STRATEGIES
 HEADER = ["setting", "strategy", "vehicles", "seed", "time_all_confirmed", "found_all",
-          "false_confirmations", "phi_end"]
+          "found", "targets", "confirmed", "false_confirmations", "duplicates",
+          "duplicates_ever", "wrong_class", "mislocated", "gospa_end", "gospa_mean",
+          "phi_end"]
 FOLIAGE = [  # about 30 % of the 200 ft x 200 ft region
     [(10.0, 120.0), (80.0, 120.0), (80.0, 190.0), (10.0, 190.0)],
     [(120.0, 20.0), (190.0, 20.0), (190.0, 90.0), (120.0, 90.0)],
@@ -83,12 +89,17 @@ def run_job(job: Job) -> dict:
     sm = build(m)
     sm.run_until(m.duration)
     beliefs = [msg for _, _, msg in sm.sink.messages if isinstance(msg, TargetBeliefs)]
-    s = score(beliefs, ground_truth(sc, m.region, job.seed), sc.sensor.radius)
+    s = score(beliefs, ground_truth(sc, m.region, job.seed), sc.sensor.radius,
+              t_end=m.duration)
     return {"setting": job.setting, "strategy": job.strategy, "vehicles": job.vehicles,
             "seed": job.seed,
             "time_all_confirmed": "" if s.time_all_confirmed is None
             else f"{s.time_all_confirmed:.1f}",
-            "found_all": int(s.found_all), "false_confirmations": s.false_confirmations,
+            "found_all": int(s.found_all), "found": s.found, "targets": s.targets,
+            "confirmed": s.confirmed, "false_confirmations": s.false_confirmations,
+            "duplicates": s.duplicates, "duplicates_ever": s.duplicates_ever,
+            "wrong_class": s.wrong_class, "mislocated": s.mislocated,
+            "gospa_end": f"{s.gospa_end:.4g}", "gospa_mean": f"{s.gospa_mean:.4g}",
             "phi_end": f"{final_phi(sm.sink.messages, m):.6g}"}
 
 
@@ -125,12 +136,14 @@ def write_csv(path: Path, rows: Iterable[dict]) -> None:
         w.writerows(rows)
 
 
-
 def summary(rows: list[dict], t_f: float = 600.0) -> list[dict]:
     """Per (setting, strategy, vehicles): median and quartiles of the time until every
     target is confirmed and classified (missions that never get there count as later than
-    T_f, so the quartiles are of all missions), the fraction that get there by T_f, false
-    confirmations."""
+    T_f, so the quartiles are of all missions), the fraction that get there by T_f; at T_f,
+    summed over the missions, false confirmations (and their % of the confirmed tracks),
+    duplicates (and those ever shown), wrong classes (% of the assigned tracks), and the
+    median GOSPA. Rows may be fresh or read back from a CSV (strings); a column an older
+    CSV lacks gives None (NaN for a median or a percentage)."""
     cells: dict[tuple, list[dict]] = {}
     for r in rows:
         cells.setdefault((r["setting"], r["strategy"], int(r["vehicles"])), []).append(r)
@@ -139,12 +152,18 @@ def summary(rows: list[dict], t_f: float = 600.0) -> list[dict]:
         t = np.array([float(r["time_all_confirmed"]) if r["time_all_confirmed"] != ""
                       else np.inf for r in rs])
         q1, med, q3 = np.percentile(t, [25, 50, 75], method="lower")
+        false, conf = _total(rs, "false_confirmations"), _total(rs, "confirmed")
+        wrong = _total(rs, "wrong_class")
         out.append({"setting": setting, "strategy": strategy, "vehicles": n,
                     "missions": len(rs), "q1": q1, "median": med, "q3": q3,
                     "found_all": float(np.mean(np.isfinite(t))),
-                    "phi_end": float(np.median([float(r["phi_end"]) for r in rs]))
-                    if all(r.get("phi_end") for r in rs) else float("nan"),
-                    "false_confirmations": sum(int(r["false_confirmations"]) for r in rs)})
+                    "phi_end": _median(rs, "phi_end"), "false_confirmations": false,
+                    "confirmed": conf, "false_pct": _percent(false, conf),
+                    "duplicates": _total(rs, "duplicates"),
+                    "duplicates_ever": _total(rs, "duplicates_ever"), "wrong_class": wrong,
+                    "wrong_class_pct": _percent(wrong, None if None in (conf, false)
+                                                else conf - false),
+                    "gospa_end": _median(rs, "gospa_end")})
     order = {s: i for i, s in enumerate(SETTINGS + tuple(FAULTS))}
     sorder = {s: i for i, s in enumerate(STRATEGIES)}
     out.sort(key=lambda c: (order.get(c["setting"], 99), c["vehicles"],
@@ -153,48 +172,106 @@ def summary(rows: list[dict], t_f: float = 600.0) -> list[dict]:
 
 
 def summary_markdown(cells: list[dict]) -> str:
-    def fmt(x):
-        return "> T_f" if not np.isfinite(x) else f"{x:.0f}"
-
     lines = ["| setting | vehicles | strategy | missions | time to all (s): median [q1, q3] "
-             "| all found by T_f | false confirmations | phi at T_f (median) |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| all found by T_f | false confirmations at T_f (% of confirmed) "
+             "| duplicates at T_f / ever | wrong class (% of assigned) "
+             "| GOSPA at T_f (median) | phi at T_f (median) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in cells:
-        phi = c.get("phi_end", float("nan"))
+        g, phi = c.get("gospa_end", np.nan), c.get("phi_end", np.nan)
         lines.append(f"| {c['setting']} | {c['vehicles']} | {c['strategy']} | {c['missions']} "
-                     f"| {fmt(c['median'])} [{fmt(c['q1'])}, {fmt(c['q3'])}] "
-                     f"| {100 * c['found_all']:.0f} % | {c['false_confirmations']} "
+                     f"| {_time(c['median'])} [{_time(c['q1'])}, {_time(c['q3'])}] "
+                     f"| {100 * c['found_all']:.0f} % "
+                     f"| {_count(c.get('false_confirmations'), c.get('false_pct'))} "
+                     f"| {_count(c.get('duplicates'))} / {_count(c.get('duplicates_ever'))} "
+                     f"| {_count(c.get('wrong_class'), c.get('wrong_class_pct'))} "
+                     f"| {'-' if not np.isfinite(g) else f'{g:.1f}'} "
                      f"| {'-' if not np.isfinite(phi) else f'{phi:.4f}'} |")
     return "\n".join(lines) + "\n"
 
 
+def ratio_markdown(cells: list[dict], t_f: float = 600.0, of: str = "smc",
+                   over: str = "lawnmower") -> str:
+    """Per (setting, vehicles): the median time to all of `of` over that of `over` (the
+    paper's claim: about 1/2). A median beyond T_f is no number: the ratio is then only a
+    bound, or none. Empty where no cell has both strategies."""
+    med = {(c["setting"], c["vehicles"], c["strategy"]): c["median"] for c in cells}
+    keys = dict.fromkeys((c["setting"], c["vehicles"]) for c in cells)
+    lines = [f"| setting | vehicles | {of} median (s) | {over} median (s) | {of} / {over} |",
+             "|---|---|---|---|---|"]
+    for se, n in keys:
+        a, b = med.get((se, n, of)), med.get((se, n, over))
+        if a is None or b is None:
+            continue
+        if np.isfinite(a) and np.isfinite(b):
+            ratio = f"{a / b:.2f}"
+        elif np.isfinite(b):
+            ratio = f"> {t_f / b:.2f} ({of} > T_f)"
+        elif np.isfinite(a):
+            ratio = f"< {a / t_f:.2f} ({over} > T_f)"
+        else:
+            ratio = "- (both > T_f)"
+        lines.append(f"| {se} | {n} | {_time(a)} | {_time(b)} | {ratio} |")
+    return "\n".join(lines) + "\n" if len(lines) > 2 else ""
+
+
+def _total(rs: list[dict], key: str) -> int | None:
+    v = [r.get(key, "") for r in rs]
+    return None if "" in v or None in v else sum(int(x) for x in v)
+
+
+def _median(rs: list[dict], key: str) -> float:
+    v = [r.get(key, "") for r in rs]
+    return float("nan") if "" in v or None in v else float(np.median([float(x) for x in v]))
+
+
+def _percent(part: int | None, whole: int | None) -> float:
+    return float("nan") if part is None or not whole else 100 * part / whole
+
+
+def _time(x: float) -> str:
+    return "> T_f" if not np.isfinite(x) else f"{x:.0f}"
+
+
+def _count(n: int | None, pct: float | None = None) -> str:
+    if n is None:
+        return "-"
+    return f"{n}" if pct is None or not np.isfinite(pct) else f"{n} ({pct:.1f} %)"
+
+
 def cdf_figure(path: Path, rows: list[dict], t_f: float = 600.0) -> None:
-    """Fraction of missions with every target found by time t, per setting and strategy."""
+    """Fraction of missions with every target found by time t: a panel per setting, a row
+    of panels per team size, a curve per strategy."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     settings = [s for s in SETTINGS + tuple(FAULTS) if any(r["setting"] == s for r in rows)]
-    fig, axes = plt.subplots(1, len(settings), figsize=(4.2 * len(settings), 3.8),
+    ns = sorted({int(r["vehicles"]) for r in rows})
+    fig, axes = plt.subplots(len(ns), len(settings),
+                             figsize=(4.2 * len(settings), 3.8 * len(ns)),
                              squeeze=False, sharey=True)
     colours = {"smc": "tab:green", "lawnmower": "tab:blue", "random": "tab:orange"}
-    for ax, setting in zip(axes[0], settings, strict=True):
-        for strategy in STRATEGIES:
-            rs = [r for r in rows if r["setting"] == setting and r["strategy"] == strategy]
-            if not rs:
-                continue
-            t = np.sort([float(r["time_all_confirmed"]) for r in rs
-                         if r["time_all_confirmed"] != ""])
-            frac = np.arange(1, len(t) + 1) / len(rs)
-            ax.step(np.concatenate([[0], t, [t_f]]),
-                    np.concatenate([[0], frac, [frac[-1] if len(frac) else 0]]),
-                    where="post", color=colours[strategy], label=strategy)
-        ax.set_title(setting)
-        ax.set_xlabel("mission time t [s]")
-        ax.set_xlim(0, t_f)
-        ax.grid(True, alpha=0.3)
-    axes[0][0].set_ylabel("missions with every target found")
+    for row, n in zip(axes, ns, strict=True):
+        for ax, setting in zip(row, settings, strict=True):
+            for strategy in STRATEGIES:
+                rs = [r for r in rows if r["setting"] == setting
+                      and r["strategy"] == strategy and int(r["vehicles"]) == n]
+                if not rs:
+                    continue
+                t = np.sort([float(r["time_all_confirmed"]) for r in rs
+                             if r["time_all_confirmed"] != ""])
+                frac = np.arange(1, len(t) + 1) / len(rs)
+                ax.step(np.concatenate([[0], t, [t_f]]),
+                        np.concatenate([[0], frac, [frac[-1] if len(frac) else 0]]),
+                        where="post", color=colours[strategy], label=strategy)
+            ax.set_title(setting if len(ns) == 1 else
+                         f"{setting}, {n} vehicle{'s' if n > 1 else ''}")
+            ax.set_xlabel("mission time t [s]")
+            ax.set_xlim(0, t_f)
+            ax.grid(True, alpha=0.3)
+        row[0].set_ylabel("missions with every target found")
     axes[0][0].legend(loc="upper left")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
