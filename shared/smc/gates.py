@@ -47,6 +47,7 @@ class Gates:
     command_age: float  # s: a command issued longer ago than this is stale
     lead: float  # s: how long before `issued` a command's first sample may start
     detect_margin: float  # how far from its footprint's centre a detection may be reported
+    footprint: float  # R: the camera's footprint radius, which no look exceeds
     hover: float  # ground speed below which a track has no direction ([vehicle_sim])
 
     @classmethod
@@ -69,6 +70,7 @@ class Gates:
             future=trust.future_tolerance, command_age=sim.command_timeout,
             lead=mission.replan_period,
             detect_margin=sc.sensor.radius + 4 * sc.sensor.position_noise,
+            footprint=sc.sensor.radius,
             hover=sim.hover_speed)
 
     # -- one gate per message kind -------------------------------------------------------
@@ -114,6 +116,8 @@ class Gates:
             return FUTURE
         if not self.plausible.contains_point(look.x, look.y):
             return OUTSIDE
+        if look.radius > self.footprint * (1 + 1e-9):
+            return "footprint larger than the camera's"
         if look.detections:
             x = [d.x for d in look.detections]
             y = [d.y for d in look.detections]

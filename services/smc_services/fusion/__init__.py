@@ -7,8 +7,9 @@
                 [sensor] p_detect (and zones), position_noise, p_class_correct,
                 false_alarm_rate: the sensor model fusion assumes
 
-Per track: association by Mahalanobis gating, location by RLS (filterpy), detection by
-SPRT over every covering look, class by Bayes, and the weight of eq. 30.
+Per look: its detections assigned to the tracks at once (GNN); per track: location by RLS
+(filterpy) and the footprints that saw it, detection by SPRT over every covering look,
+class by Bayes, the weight of eq. 30; two tracks of one target merged (smc.belief).
 
 Late looks: over Zenoh fusion subscribes with recovery, so the looks a vehicle made while
 its datalink was down come once it is back, replayed from its host (the sensor keeps
@@ -49,7 +50,8 @@ def tracker_for(scenario) -> Tracker:
         R=np.eye(2) * s.position_noise**2, p_d=detection_probability(s),
         p_fa=sprt.false_alarm_probability(s.false_alarm_rate), radius=s.radius, ln_a=ln_a,
         ln_b=ln_b, gate=f.gate, p_class_correct=s.p_class_correct, max_tracks=f.max_tracks,
-        thresholds=WeightThresholds(f.trace_threshold, f.class_entropy_threshold)))
+        thresholds=WeightThresholds(f.trace_threshold, f.class_entropy_threshold),
+        merge_gate=f.gate))
 
 
 REPEAT_PERIOD = 2.0  # s without a change after which the last beliefs are sent again
@@ -119,7 +121,8 @@ class Fusion(Service):
         self.late += late
         self.looks += 1
         dets = [(d.x, d.y, d.adversarial) for d in look.detections]
-        if self.tracker.process_look(look.x, look.y, look.radius, dets):
+        if self.tracker.process_look(look.x, look.y, look.radius, dets,
+                                     (look.vehicle, look.seq)):
             self.publish()
 
     def stop(self) -> None:

@@ -1,0 +1,177 @@
+"""Data association and track management (issue 16): GNN against greedy matching, two
+targets closer than the ATR's noise kept apart, a target's two tracks merged with their
+evidence combined, and the footprint posterior against a brute-force oracle."""
+
+import math
+
+import numpy as np
+import pytest
+
+from smc import scenario, sprt
+from smc.association import assign
+from smc.belief import CONFIRMED, TENTATIVE, Track
+from smc.footprints import posterior_moments
+from smc_services.fusion import tracker_for
+
+Q = 625.0 * np.eye(2)  # the paper's 25 ft ATR noise
+
+
+def greedy(zs, xs, Ps, R, gate):
+    """Nearest pair first, each track and detection once (what fusion did before GNN)."""
+    pairs = sorted((float(d @ np.linalg.solve(P + R, d)), k, i) for k, z in enumerate(zs)
+                   for i, (x, P) in enumerate(zip(xs, Ps, strict=True)) for d in [z - x])
+    out, used = {}, set()
+    for m2, k, i in pairs:
+        if m2 <= gate and k not in out and i not in used:
+            out[k], used = i, used | {i}
+    return out
+
+
+def test_gnn_takes_the_assignment_greedy_nearest_first_gets_wrong():
+    """Squared distances (S = 5): detection 0 to track 1: 1, to track 0: 4; detection 1 to
+    track 1: 4, to track 0: 25 (outside the gate). Greedy pairs 0-1 and leaves detection 1
+    a new track (1 + 9.21); the optimum pairs both (4 + 4)."""
+    s5 = math.sqrt(5.0)
+    xs = np.array([[0.0, 0.0], [3 * s5, 0.0]])
+    zs = np.array([[2 * s5, 0.0], [5 * s5, 0.0]])
+    Ps, R, gate = np.array([np.eye(2), np.eye(2)]), 4.0 * np.eye(2), 9.21
+    assert greedy(zs, xs, Ps, R, gate) == {0: 1}
+    assert assign(zs, xs, Ps, R, gate) == {0: 0, 1: 1}
+    # a detection outside every gate starts a track: no pair
+    assert assign(np.array([[50.0, 0.0]]), xs, Ps, R, gate) == {}
+    # one track, two detections in its gate: the nearer takes it
+    assert assign(np.array([[3.0, 0.0], [1.0, 0.0]]), xs[:1], Ps[:1], R, gate) == {1: 0}
+
+
+def looks_over(tracker, targets, rng, n, p_d=0.7, spread=10.0):
+    """n looks centred near the targets' middle, each target detected with p_d at the
+    ATR's noise, classes right (adversarial for the first target)."""
+    mid = np.mean(targets, axis=0)
+    for _ in range(n):
+        c = mid + rng.uniform(-spread, spread, 2)
+        dets = [(*(np.array(t) + rng.normal(0, 25.0, 2)), k == 0)
+                for k, t in enumerate(targets) if rng.random() < p_d]
+        rng.shuffle(dets)
+        tracker.process_look(float(c[0]), float(c[1]), 25.0, dets)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_two_targets_closer_than_the_noise_are_two_confirmed_tracks(seed):
+    """Targets 16 ft apart, the ATR's noise 25 ft: their positions cannot tell them apart,
+    but a look that detects both says two (a target gives one detection a look)."""
+    tr = tracker_for(scenario.load("search"))
+    targets = [(100.0, 100.0), (116.0, 100.0)]
+    looks_over(tr, targets, np.random.default_rng(seed), 40)
+    confirmed = [t for t in tr.tracks if t.status == CONFIRMED]
+    assert len(confirmed) == 2, [(t.ident, t.status, t.x) for t in tr.tracks]
+    for t in confirmed:
+        assert min(math.dist(t.x, g) for g in targets) < 25.0
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_one_target_seen_many_times_is_one_confirmed_track(seed):
+    tr = tracker_for(scenario.load("search"))
+    looks_over(tr, [(100.0, 100.0)], np.random.default_rng(seed), 40)
+    confirmed = [t for t in tr.tracks if t.status == CONFIRMED]
+    assert len(confirmed) == 1 and math.dist(confirmed[0].x, (100, 100)) < 10.0
+
+
+def two_tracks_of_one_target():
+    """A tracker holding two tracks of the target at (100, 100), as a look's detection
+    outside the first track's gate leaves them, each with its own detections."""
+    tr = tracker_for(scenario.load("search"))
+    cfg = tr.cfg
+    rng = np.random.default_rng(7)
+    tracks = []
+    for ident, (p_adv, n) in enumerate([(0.8, 3), (0.8, 1)]):
+        zs = [np.array([100.0, 100.0]) + rng.normal(0, 25.0, 2) for _ in range(n)]
+        t = Track.start(ident, zs[0], cfg.R)
+        for z in zs[1:]:
+            t.update_position(z)
+        t.seen = [(*z, 100.0 + 5 * ident, 95.0, 25.0) for z in zs]
+        for k in range(n):  # looks of its own: (sensor 0, seq) ident * 10 + k
+            t.update_detection(sprt.llr_look(True, 0.7, cfg.p_fa), cfg.ln_a, cfg.ln_b,
+                               (0, ident * 10 + k), True)
+        t.update_detection(sprt.llr_look(False, 0.7, cfg.p_fa), cfg.ln_a, cfg.ln_b,
+                           (0, 99))  # one look covered both and saw neither
+        t.p_adversarial = p_adv
+        t.locate(cfg.R, tr._q(t))
+        tracks.append(t)
+    tr.tracks, tr._next = tracks, 2
+    return tr, tracks
+
+
+def test_a_targets_two_tracks_merge_into_one_with_their_evidence():
+    tr, (a, b) = two_tracks_of_one_target()
+    zs = [(z[0], z[1]) for t in (a, b) for z in t.seen]
+    llr = sum(v for _, v in {**a.evidence, **b.evidence}.values())  # look 99 once
+    assert a.status == CONFIRMED and b.status == TENTATIVE
+    tr.process_look(100.0, 95.0, 25.0, [], (0, 100))  # covers both, sees nothing
+    assert tr.merges == 1 and [t.ident for t in tr.tracks] == [0]  # the confirmed one kept
+    m = tr.tracks[0]
+    # location: least squares over both tracks' four detections (equal noise: the mean)
+    np.testing.assert_allclose(m.kf.x, np.mean(zs, axis=0), rtol=1e-9)
+    np.testing.assert_allclose(m.kf.P, 625.0 / 4 * np.eye(2), rtol=1e-9)
+    assert m.detections == 4 and len(m.seen) == 4
+    # class: each track's 0.8 is one report "adversarial" right with 0.8; merged, the
+    # two reports: odds 4 x 4, p = 16 / 17
+    assert m.p_adversarial == pytest.approx(16 / 17)
+    # detection: each look once, the shared one too; decided, as the confirmed one was
+    assert m.status == CONFIRMED and m.looks == 6 and set(m.evidence) == \
+        {(0, 0), (0, 1), (0, 2), (0, 10), (0, 99), (0, 100)}
+    assert sum(v for _, v in m.evidence.values()) == pytest.approx(llr + m.evidence[0, 100][1])
+
+
+def test_tracks_detected_together_are_two_targets_however_close():
+    tr, (a, b) = two_tracks_of_one_target()
+    cfg = tr.cfg
+    for seq in range(200, 204):  # four looks that detected both
+        for t in (a, b):
+            t.update_detection(sprt.llr_look(True, 0.7, cfg.p_fa), cfg.ln_a, cfg.ln_b,
+                               (0, seq), True)
+    tr.process_look(100.0, 95.0, 25.0, [], (0, 100))
+    assert tr.merges == 0 and len(tr.tracks) == 2
+
+
+def test_tentative_tracks_merge_and_test_on_all_their_looks():
+    tr, (a, b) = two_tracks_of_one_target()
+    a.status, a.llr = TENTATIVE, 1.0  # as if it had not crossed yet
+    b.llr = 2.0
+    a.evidence = {(0, 0): (True, 1.5), (0, 99): (False, -0.5)}
+    b.evidence = {(0, 10): (True, 2.5), (0, 99): (False, -0.5)}
+    tr.process_look(100.0, 95.0, 25.0, [], (0, 100))
+    m = tr.tracks[0]
+    miss = m.evidence[0, 100][1]
+    assert len(tr.tracks) == 1 and m.ident == 0 and m.llr == pytest.approx(3.5 + miss)
+    assert m.status == TENTATIVE
+
+
+def test_footprint_posterior_against_brute_force():
+    """The grid moments against a fine brute-force grid of the same density: two
+    detections near the edge of their footprints and one false alarm far off."""
+    seen = np.array([[130.0, 100.0, 95.0, 100.0, 25.0],
+                     [128.0, 92.0, 100.0, 90.0, 25.0],
+                     [60.0, 80.0, 65.0, 75.0, 25.0]])
+    q = 0.014
+    x_rls = seen[:, :2].mean(axis=0)
+    mean, cov = posterior_moments(x_rls, Q / 3, seen, Q, q)
+    g = np.linspace(-50.0, 250.0, 1501)
+    X, Y = np.meshgrid(g, g, indexing="ij")
+    like = np.ones_like(X)
+    for zx, zy, cx, cy, r in seen:
+        inside = (X - cx) ** 2 + (Y - cy) ** 2 <= r * r
+        n = np.exp(-0.5 * ((X - zx) ** 2 + (Y - zy) ** 2) / 625.0) / (2 * np.pi * 625.0)
+        like *= np.where(inside, (1 - q) * n, 0.0) + q / (np.pi * r * r)
+    support = np.zeros_like(X, bool)
+    for _, _, cx, cy, r in seen:
+        support |= (X - cx) ** 2 + (Y - cy) ** 2 <= r * r
+    w = np.where(support, like, 0.0)
+    w /= w.sum()
+    m = np.array([(w * X).sum(), (w * Y).sum()])
+    var = np.array([(w * (X - m[0]) ** 2).sum(), (w * (Y - m[1]) ** 2).sum()])
+    # the grid (3 sigma of RLS and R about it) holds every footprint here, the false
+    # alarm's too: the same density, the same moments
+    assert np.hypot(*(mean - m)) < 0.5
+    np.testing.assert_allclose(np.diag(cov), var, rtol=0.15)
+    # the footprints pull the estimate in from the ATR positions, not to their centres
+    assert 95.0 < mean[0] < 125.0
