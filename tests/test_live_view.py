@@ -5,6 +5,7 @@ protobuf package) against the viewer, in process and as `smc run --live`."""
 from __future__ import annotations
 
 import math
+import os
 import subprocess
 import sys
 import threading
@@ -147,6 +148,8 @@ def test_smc_run_live_serves_foxglove(tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True)
     try:
         got = listen(f"ws://127.0.0.1:{port}", 3.0, connect_timeout=60.0)
+        niceness = {name: os.getpriority(os.PRIO_PROCESS, pid)
+                    for pid, name in processes_of(tmp_path / "run")}
         out, _ = run.communicate(timeout=120)
     finally:
         if run.poll() is None:
@@ -159,6 +162,24 @@ def test_smc_run_live_serves_foxglove(tmp_path):
     assert got.of("/vehicles/poses") and got.of("/grid/coverage_deficit")
     assert (tmp_path / "run" / "logs" / "viewer.log").exists()
     assert not children_of(tmp_path / "run")  # the viewer stopped with the rest
+    # the viewer draws below the flight's priority; the services that fly do not yield
+    assert niceness.get("smc_services.viewer", 0) >= 10, niceness
+    assert niceness["smc_services.coordinator"] == niceness["smc_services.fusion"] == \
+        os.getpriority(os.PRIO_PROCESS, 0), niceness
+
+
+def processes_of(out) -> list[tuple[int, str]]:
+    """(pid, service module) of the services running with this output folder."""
+    found = []
+    for pid in children_of(out):
+        try:
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        mods = [a.decode() for a in argv if a.startswith(b"smc_services.")]
+        if mods:
+            found.append((pid, mods[0]))
+    return found
 
 
 def test_a_taken_port_is_a_usage_error(tmp_path):

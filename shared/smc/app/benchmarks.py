@@ -358,7 +358,7 @@ def main(argv: list[str] | None = None) -> int:
               f"goal 50x: {'met' if kept and speed >= 50 else 'not met'}")
     from smc.app.live_bench import live_cost
 
-    for r in live_cost(10.0) + live_cost(20.0):  # x20 saturates this machine's 2 cores
+    for r in live_cost(10.0) + live_cost(20.0, pairs=2):  # x20 saturates the 2 cores
         print(f"smc run at x{r['speed']:g}, {r['how']}: replans {r['replans']}/"
               f"{r['replans_expected']}, states per vehicle {r['states']}/"
               f"{r['states_expected']}, tracking p99 {r['tracking_p99']:.2f} ft, "

@@ -6,64 +6,96 @@ from __future__ import annotations
 
 import asyncio
 import json
-import threading
+import multiprocessing as mp
+import os
 
 from smc.app.benchmarks import run_rtf
 from smc.launch.processes import free_port
 
 
-def live_cost(speed: float = 20.0, vehicles: int = 4, duration: float = 600.0) -> list[dict]:
-    """run_rtf without, then with, the live view and a client of it."""
-    rows = [dict(run_rtf(vehicles, duration, speed), how="without --live", speed=speed)]
-    port = free_port()
-    client = _Client(f"ws://127.0.0.1:{port}")
-    client.start()
-    r = run_rtf(vehicles, duration, speed, live=port)
-    client.stop.set()
-    client.join(timeout=10)
-    rows.append(dict(r, how="with --live and a Foxglove client on every channel",
-                     speed=speed, frames=client.frames, mb=client.bytes / 1e6))
+def live_cost(speed: float = 20.0, vehicles: int = 4, duration: float = 600.0,
+              pairs: int = 1) -> list[dict]:
+    """run_rtf without, then with, the live view and a client of it (`pairs` times, in
+    the order ABBA...: a drift of the machine's load falls on both alike).
+
+    The client stands in for Foxglove on the operator's computer: on this one machine it
+    is a process of its own at the lowest CPU priority (nice 19), as the flood bench's
+    peer is; the viewer runs at its role's priority (roles.Role.nice)."""
+    rows = []
+    for k in range(2 * pairs):
+        live = (k % 4) in (1, 2)
+        if not live:
+            rows.append(dict(run_rtf(vehicles, duration, speed), how="without --live",
+                             speed=speed))
+            continue
+        port = free_port()
+        client = _Client(f"ws://127.0.0.1:{port}")
+        client.start()
+        r = run_rtf(vehicles, duration, speed, live=port)
+        frames, size = client.finish()
+        rows.append(dict(r, how="with --live and a Foxglove client on every channel",
+                         speed=speed, frames=frames, mb=size / 1e6))
     return rows
 
 
-class _Client(threading.Thread):
-    """Subscribes to every channel the server advertises and counts what comes."""
+class _Client:
+    """A process that subscribes to every channel the server advertises and counts what
+    comes, at nice 19 (Foxglove, elsewhere)."""
 
     def __init__(self, url: str):
-        super().__init__(daemon=True)
-        self.url, self.frames, self.bytes = url, 0, 0
-        self.stop = threading.Event()
+        ctx = mp.get_context("spawn")
+        self._stop = ctx.Event()
+        self._out, child = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_client_main, args=(url, self._stop, child),
+                                 daemon=True)
 
-    def run(self) -> None:
-        asyncio.run(self._listen())
+    def start(self) -> None:
+        self._proc.start()
 
-    async def _listen(self) -> None:
-        import websockets
+    def finish(self) -> tuple[int, int]:
+        """Stop it: (messages, bytes) it got."""
+        self._stop.set()
+        got = self._out.recv() if self._out.poll(15) else (0, 0)
+        self._proc.join(timeout=5)
+        if self._proc.is_alive():
+            self._proc.kill()
+        return got
 
-        while not self.stop.is_set():
+
+def _client_main(url: str, stop, out) -> None:
+    os.nice(19)
+    counts = [0, 0]
+    asyncio.run(_listen(url, stop, counts))
+    out.send(tuple(counts))
+
+
+async def _listen(url: str, stop, counts: list[int]) -> None:
+    import websockets
+
+    while not stop.is_set():
+        try:
+            ws = await websockets.connect(url, subprotocols=["foxglove.sdk.v1"],
+                                          max_size=None)
+            break
+        except OSError:
+            await asyncio.sleep(0.2)
+    else:
+        return
+    async with ws:
+        sub = 0
+        while not stop.is_set():
             try:
-                ws = await websockets.connect(self.url, subprotocols=["foxglove.sdk.v1"],
-                                              max_size=None)
-                break
-            except OSError:
-                await asyncio.sleep(0.2)
-        else:
-            return
-        async with ws:
-            sub = 0
-            while not self.stop.is_set():
-                try:
-                    frame = await asyncio.wait_for(ws.recv(), timeout=0.5)
-                except TimeoutError:
-                    continue
-                except websockets.ConnectionClosed:
-                    return
-                if isinstance(frame, str):
-                    msg = json.loads(frame)
-                    if msg.get("op") == "advertise":
-                        subs = [{"id": (sub := sub + 1), "channelId": c["id"]}
-                                for c in msg["channels"]]
-                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-                else:
-                    self.frames += 1
-                    self.bytes += len(frame)
+                frame = await asyncio.wait_for(ws.recv(), timeout=0.5)
+            except TimeoutError:
+                continue
+            except websockets.ConnectionClosed:
+                return
+            if isinstance(frame, str):
+                msg = json.loads(frame)
+                if msg.get("op") == "advertise":
+                    subs = [{"id": (sub := sub + 1), "channelId": c["id"]}
+                            for c in msg["channels"]]
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            else:
+                counts[0] += 1
+                counts[1] += len(frame)

@@ -27,6 +27,7 @@ import argparse
 import faulthandler
 import gc
 import logging
+import os
 import signal
 import sys
 import threading
@@ -37,6 +38,7 @@ from smc import scenario as scenarios
 from smc.gates import FUTURE
 from smc.messages import MissionStart, MissionStop
 from smc.mission import Mission
+from smc.runtime import roles
 from smc.runtime import zenoh_bus as zb
 from smc.runtime.bus import Keys
 from smc.runtime.checkpoint import Checkpoints
@@ -86,6 +88,9 @@ def run(service_class: type[Service], args) -> int:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format=f"%(asctime)s {role}[{args.id}] %(levelname)s %(message)s")
     log = logging.getLogger(f"smc.{role}.{args.id}")
+    if nice := roles.role(role).nice:
+        os.nice(nice)  # below the flight's services (roles.Role.nice)
+        log.info("CPU priority lowered by %d (nice), below the services that fly", nice)
     try:
         mission = Mission.from_scenario(scenarios.load(args.scenario))
         keys = Keys(args.mission)

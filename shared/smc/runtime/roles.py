@@ -24,6 +24,9 @@ class Role:
     # simulator) or "mavlink" (a bridge to an autopilot); None: in every mission
     autopilot: str | None = None
     optional: bool = False  # in a mission only when asked for (the live view: --live)
+    # how much lower its CPU priority than the flight's (os.nice): the live view draws for
+    # people, and on a loaded machine the services that fly come first
+    nice: int = 0
     # of those, the keys it publishes with history (Bus.declare_publisher: Zenoh's advanced
     # publisher, whose cache a subscriber recovers from after a partition)
     kept: Callable[[Keys, int], list[str]] | None = None
@@ -49,7 +52,7 @@ ROLES: tuple[Role, ...] = (
     Role("atr-sensor", True, "smc_services.atr_sensor",
          lambda k, i: [k.look(i), k.health("atr-sensor", i)], kept=lambda k, i: [k.look(i)]),
     Role("viewer", False, "smc_services.viewer", lambda k, i: [k.health("viewer", i)],
-         optional=True),
+         optional=True, nice=10),
 )
 BY_NAME: dict[str, Role] = {r.name: r for r in ROLES}
 SERVICES: tuple[str, ...] = tuple(r.name for r in ROLES if r.module is not None)
