@@ -187,7 +187,7 @@ def test_ratio_table_says_where_a_median_is_beyond_tf():
 def test_evaluate_search_runs_every_cell_for_each_team_size(tmp_path, monkeypatch):
     seen = []
 
-    def run_all(jobs, workers=None, progress=True):
+    def run_all(jobs, workers=None, progress=True, scheduler="local"):
         seen.extend(jobs)
         return [row(j.strategy, j.vehicles, j.seed, "" if j.seed else f"{100 * j.vehicles}")
                 for j in jobs]

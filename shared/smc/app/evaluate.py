@@ -4,7 +4,10 @@ smc.app.experiments, their tables and figures written to --out (docs/results.md)
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
+from pathlib import Path
 
+from smc.app import cluster
 from smc.app import experiments as ex
 from smc.app.errors import UsageError
 
@@ -14,11 +17,13 @@ def search(args) -> int:
     summary.md (the table per cell, then SMC's median time over lawnmower's), search_cdf.png."""
     strategies = choices(args.strategies, ex.STRATEGIES, "--strategies")
     settings = choices(args.settings, ex.SETTINGS + tuple(ex.FAULTS), "--settings")
+    cluster.check_scheduler(args.scheduler, args.workers)
     jobs = [ex.Job(se, st, n, seed) for se in settings for n in args.vehicles
             for st in strategies for seed in range(args.seeds)]
-    args.out.mkdir(parents=True, exist_ok=True)
     wall = time.perf_counter()
-    rows = ex.run_all(jobs, workers=args.workers, progress=not args.quiet)
+    with made(args.out):
+        rows = ex.run_all(jobs, workers=args.workers, progress=not args.quiet,
+                          scheduler=args.scheduler)
     ex.write_csv(args.out / "search.csv", rows)
     cells = ex.summary(rows)
     table = ex.summary_markdown(cells)
@@ -37,15 +42,31 @@ def coverage(args) -> int:
     strategies = choices(args.strategies, ex.STRATEGIES, "--strategies")
     vehicles = [int(v) for v in choices(args.vehicles, [str(i) for i in range(1, 65)],
                                         "--vehicles")]
-    args.out.mkdir(parents=True, exist_ok=True)
-    results = ex.run_coverage(vehicles, strategies, args.duration, workers=args.workers,
-                              progress=not args.quiet)
+    cluster.check_scheduler(args.scheduler, args.workers)
+    with made(args.out):
+        results = ex.run_coverage(vehicles, strategies, args.duration, workers=args.workers,
+                                  progress=not args.quiet, scheduler=args.scheduler)
     table = ex.coverage_markdown(results)
     (args.out / "coverage.md").write_text(table)
     ex.coverage_figure(args.out / "coverage.png", results)
     print(table)
     print(f"wrote {args.out}/coverage.md, coverage.png")
     return 0
+
+
+@contextmanager
+def made(out: Path):
+    """--out made before the missions run (a folder that cannot be made fails first), and
+    removed again if it was new and a UsageError (a cluster that cannot be had) stops them:
+    bad input writes nothing."""
+    new = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        yield
+    except UsageError:
+        if new and not any(out.iterdir()):
+            out.rmdir()
+        raise
 
 
 def choices(text: str, allowed, what: str) -> list[str]:

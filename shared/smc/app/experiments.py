@@ -19,7 +19,6 @@ gives the table per cell, `ratio_markdown` SMC's median time over lawnmower's.
 from __future__ import annotations
 
 import csv
-import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -116,17 +115,13 @@ def final_phi(messages, m) -> float:
     return cov.phi
 
 
-def run_all(jobs: list[Job], workers: int | None = None, progress: bool = True) -> list[dict]:
-    """Every job on all cores, with a progress bar; rows in the jobs' order."""
-    from concurrent.futures import ProcessPoolExecutor
+def run_all(jobs: list[Job], workers: int | None = None, progress: bool = True,
+            scheduler: str = "local") -> list[dict]:
+    """Every job on a Dask cluster or the process pool (smc.app.cluster), with a progress
+    bar; rows in the jobs' order."""
+    from smc.app import cluster
 
-    from tqdm import tqdm
-
-    workers = workers or os.cpu_count() or 1
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        rows = list(tqdm(pool.map(run_job, jobs, chunksize=2), total=len(jobs),
-                         desc="missions", disable=not progress, dynamic_ncols=True))
-    return rows
+    return cluster.run(run_job, jobs, scheduler, workers, progress)
 
 
 def write_csv(path: Path, rows: Iterable[dict]) -> None:
@@ -311,16 +306,13 @@ def decay_slope(t: np.ndarray, phi: np.ndarray, t_f: float) -> float:
 
 
 def run_coverage(vehicles=(1, 4, 8), strategies=STRATEGIES, duration: float = 600.0,
-                 seed: int = 0, workers: int | None = None, progress: bool = True):
-    from concurrent.futures import ProcessPoolExecutor
-
-    from tqdm import tqdm
+                 seed: int = 0, workers: int | None = None, progress: bool = True,
+                 scheduler: str = "local"):
+    from smc.app import cluster
 
     jobs = [(s, st, n, duration, seed) for s in COVERAGE_SCENARIOS for n in vehicles
             for st in strategies]
-    with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
-        return list(tqdm(pool.map(coverage_job, jobs), total=len(jobs), desc="missions",
-                         disable=not progress, dynamic_ncols=True))
+    return cluster.run(coverage_job, jobs, scheduler, workers, progress)
 
 
 def coverage_markdown(results: list[dict]) -> str:
