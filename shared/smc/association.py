@@ -13,7 +13,6 @@ the optimum would give to another track.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 FORBIDDEN = 1e12  # the cost of a pair outside the gate (never chosen over a new track)
 
@@ -30,6 +29,8 @@ def assign(zs: np.ndarray, xs: np.ndarray, Ps: np.ndarray, R: np.ndarray,
     """GNN: {detection k: track i} for detections zs (n, 2) against track estimates xs
     (m, 2) with covariances Ps (m, 2, 2), innovation covariance S = P_i + R, a pair only
     if its squared Mahalanobis distance is within `gate`."""
+    from scipy.optimize import linear_sum_assignment  # all of scipy.optimize (~0.3 s)
+
     n, m = len(zs), len(xs)
     if n == 0 or m == 0:
         return {}

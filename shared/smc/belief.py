@@ -22,13 +22,16 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 from scipy.special import chndtr
 
 from smc import association, sprt
 from smc.footprints import posterior_moments
+
+if TYPE_CHECKING:
+    from filterpy.kalman import KalmanFilter
 
 log = logging.getLogger(__name__)
 
@@ -83,6 +86,8 @@ class Track:
     @classmethod
     def start(cls, ident: int, z: np.ndarray, R: np.ndarray) -> Track:
         """A track from its first measurement: x = z, P = R (one least-squares sample)."""
+        from filterpy.kalman import KalmanFilter  # with scipy.stats (~1 s): at the first track
+
         kf = KalmanFilter(dim_x=2, dim_z=2)
         kf.x = np.asarray(z, float).copy()
         kf.P = np.asarray(R, float).copy()

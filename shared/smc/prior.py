@@ -10,7 +10,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from matplotlib.path import Path
 
 from smc.domain import Grid
 
@@ -40,6 +39,8 @@ def gaussian(pts: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
 
 def zone_mask(grid: Grid, polygons: Sequence[Sequence[Sequence[float]]]) -> np.ndarray:
     """True on cells whose centre lies inside any of the polygons (mission frame)."""
+    from matplotlib.path import Path  # imports matplotlib (~0.3 s): only where zones are
+
     X, Y = grid.mesh()
     pts = np.column_stack([X.ravel(), Y.ravel()])
     mask = np.zeros(X.size, dtype=bool)
@@ -50,6 +51,8 @@ def zone_mask(grid: Grid, polygons: Sequence[Sequence[Sequence[float]]]) -> np.n
 
 def in_zones(x, y, polygons) -> np.ndarray:
     """True for points (mission frame) inside any of the polygons."""
+    from matplotlib.path import Path
+
     pts = np.column_stack([np.ravel(x), np.ravel(y)])
     inside = np.zeros(len(pts), dtype=bool)
     for poly in polygons:

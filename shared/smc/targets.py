@@ -13,7 +13,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from matplotlib.path import Path
 
 from smc.domain import Region
 
@@ -41,7 +40,12 @@ def ground_truth(scenario, region: Region, seed: int) -> list[Target]:
 def detection_probability(sensor) -> Callable[[float, float], float]:
     """p_d(x, y): the sensor's p_detect, or a zone's where the terrain says otherwise
     (the last zone listed wins where zones overlap)."""
-    zones = [(Path(np.asarray(z.polygon, float)), z.p_detect) for z in sensor.p_detect_zones]
+    zones = []
+    if sensor.p_detect_zones:
+        from matplotlib.path import Path  # imports matplotlib (~0.3 s): only where zones are
+
+        zones = [(Path(np.asarray(z.polygon, float)), z.p_detect)
+                 for z in sensor.p_detect_zones]
     base = sensor.p_detect
 
     def p_d(x: float, y: float) -> float:

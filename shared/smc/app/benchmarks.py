@@ -337,6 +337,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{sf['phi_with']:.4f} with vs {sf['phi_without']:.4f} without")
     if args.skip_runtime:
         return 0
+    from smc.app.startup_bench import report
+
+    report()
     _evaluation_short()
     print("== distributed runtime (4 vehicles, 600 s of mission, bimodal) ==")
     rtf, rtf_files = sim_rtf()

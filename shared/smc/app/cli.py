@@ -3,8 +3,10 @@
     smc sim SCENARIO [--vehicles N] [--duration S] [--seed N] [--model M] --out DIR [--ideal]
     smc run SCENARIO [--vehicles N] [--speed X] [--duration S] [--seed N] --out DIR [--secure]
     smc sim|run ... --live [PORT]     (the mission live in Foxglove; sim paced to --speed)
+    smc sim|run ... --no-figures      (the data files only: no PNG figures, for sweeps)
     smc run ... --hosts [--cut VEHICLE:T:S]   (hosts in network namespaces, a datalink cut)
-    smc export LOG.mcap|DIR [MORE.mcap ...] --out DIR [--animate]   (hosts' logs merged)
+    smc export LOG.mcap|DIR [MORE.mcap ...] --out DIR [--animate] [--no-figures]
+                                      (hosts' logs merged)
     smc start --scenario FILE --zenoh CONFIG --mission NAME [--speed X] [--duration S]
     smc stop --zenoh CONFIG --mission NAME [--timeout S]
     smc service NAME --scenario FILE --zenoh CONFIG [--id N] [--mission NAME] [--log PATH]
@@ -24,18 +26,27 @@ import argparse
 import sys
 from pathlib import Path
 
-from smc import scenario as scenarios
 from smc.app import errors
+from smc.app.arg_types import cut as _cut
+from smc.app.arg_types import folder as _folder
+from smc.app.arg_types import mission as _mission
+from smc.app.arg_types import positive_float as _positive_float
+from smc.app.arg_types import positive_int as _positive_int
+from smc.app.arg_types import seed as _seed
+from smc.app.arg_types import speed as _speed
+from smc.app.arg_types import tcp_port as _tcp_port
+from smc.app.arg_types import team_sizes as _team_sizes
 from smc.app.errors import UsageError
-from smc.runtime import roles
-from smc.runtime.roles import AUTOPILOTS
+
+# What a command needs (numpy, the scenario, the services, matplotlib) is imported when it
+# is parsed or runs, never here: `smc --help` is Python's start-up and argparse.
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         return args.func(args)
-    except (scenarios.ScenarioError, UsageError) as e:
+    except _input_errors() as e:
         print(f"smc: error: {e}", file=sys.stderr)
         return errors.USAGE
     except KeyboardInterrupt:
@@ -43,8 +54,27 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def _input_errors() -> tuple[type[Exception], ...]:
+    """Bad input, said in one line: a UsageError, or a ScenarioError (evaluated once
+    something was raised; smc.scenario is imported by then if it raised one)."""
+    found = sys.modules.get("smc.scenario")
+    return (UsageError,) if found is None else (UsageError, found.ScenarioError)
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse with its errors on one line (the usage is one --help away)."""
+    """argparse with its errors on one line (the usage is one --help away), and a command's
+    arguments added only when that command is parsed (`fill`), so that what they need is
+    imported only then."""
+
+    def __init__(self, *args, fill=None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._fill = fill
+
+    def parse_known_args(self, args=None, namespace=None):
+        if self._fill is not None:
+            fill, self._fill = self._fill, None
+            fill(self)
+        return super().parse_known_args(args, namespace)
 
     def error(self, message: str):
         self.exit(errors.USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
@@ -57,7 +87,74 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action=_Version)
     sub = p.add_subparsers(dest="command", required=True)
 
-    s = sub.add_parser("sim", help="the services in one process on a simulated network")
+    sub.add_parser("sim", help="the services in one process on a simulated network",
+                   fill=_sim_args)
+    sub.add_parser("run", help="every service as its own process over Zenoh", fill=_run_args)
+
+    e = sub.add_parser("export", help="the CSV files and figures of an MCAP mission log")
+    e.add_argument("log", type=Path, nargs="+", help="the log (LOG.mcap: with its segments "
+                   "LOG.1.mcap, ... if the recorder was restarted), or a folder holding "
+                   "mission.mcap (and hosts/*/mission.mcap: smc run --hosts); several logs "
+                   "of one mission run are merged into one timeline, the first the primary")
+    e.add_argument("--out", required=True, type=_folder)
+    e.add_argument("--animate", action="store_true",
+                   help="also the mission as an animation: OUT/mission.gif (mission.mp4 too "
+                   "where ffmpeg is installed), at most 200 frames")
+    _no_figures_arg(e)
+    e.set_defaults(func=_cmd_export)
+
+    sub.add_parser("start", help="deployed: wait for the services, announce the start",
+                   fill=_start_args)
+
+    sp = sub.add_parser("stop", help="deployed: end the running mission, as its end would")
+    sp.add_argument("--zenoh", required=True, help="Zenoh client config (JSON5)")
+    sp.add_argument("--mission", required=True, type=_mission,
+                    help="mission name (key namespace)")
+    sp.add_argument("--timeout", type=_positive_float, default=30.0,
+                    help="wall seconds for every service to end it (default 30)")
+    sp.set_defaults(func=_cmd_stop)
+
+    b = sub.add_parser("evaluate", aliases=["bench"],
+                       help="seeded Monte-Carlo evaluation of search strategies")
+    bsub = b.add_subparsers(dest="evaluation", required=True)
+    bs = bsub.add_parser("search", help="time to find every target, per setting and strategy")
+    bs.add_argument("--seeds", type=_positive_int, default=20)
+    bs.add_argument("--strategies", default="smc,lawnmower,random")
+    bs.add_argument("--settings", default="perfect,nominal,radius,foliage")
+    bs.add_argument("--vehicles", type=_team_sizes, default=[1], help="team sizes, comma-"
+                    "separated (1,2,4): every cell for each, with the same seeds (default 1)")
+    _cluster_args(bs)
+    bs.add_argument("--out", required=True, type=_folder)
+    bs.add_argument("--quiet", action="store_true")
+    bs.set_defaults(func=_lazy("search", "evaluate"))
+    bc = bsub.add_parser("coverage", help="phi(t) and its decay for each strategy")
+    bc.add_argument("--vehicles", default="1,4,8")
+    bc.add_argument("--strategies", default="smc,lawnmower,random")
+    bc.add_argument("--duration", type=_positive_float, default=600.0)
+    _cluster_args(bc)
+    bc.add_argument("--out", required=True, type=_folder)
+    bc.add_argument("--quiet", action="store_true")
+    bc.set_defaults(func=_lazy("coverage", "evaluate"))
+
+    sub.add_parser("service", help="run one service over Zenoh (or mavlink-sim, a simulated "
+                   "PX4 on a MAVLink link)", fill=_service_args)
+
+    _topic_args(sub.add_parser("topic", help="what a live mission says on its keys: list, "
+                               "echo, hz (as ros2 topic)"))
+
+    sub.add_parser("deploy", help="a deployment's files: each host's Zenoh configs, the "
+                   "systemd units", fill=_deploy_args)
+
+    ck = sub.add_parser("check", help="validate a scenario; print it with its defaults (TOML)")
+    ck.add_argument("scenario", help="scenario file, or the name of a shipped one")
+    ck.set_defaults(func=_cmd_check)
+
+    ls = sub.add_parser("scenarios", help="list the shipped scenarios")
+    ls.set_defaults(func=_cmd_scenarios)
+    return p
+
+
+def _sim_args(s: argparse.ArgumentParser) -> None:
     _mission_args(s)
     s.add_argument("--model", choices=["point", "dubins1", "dubins2"],
                    help="vehicle model of the planner (default: the scenario's)")
@@ -66,10 +163,16 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--speed", type=_speed, default=None,
                    help="pace the simulation to this many mission seconds per wall second "
                    "(default: as fast as it runs; with --live: 1)")
+    s.add_argument("--timings", action="store_true",
+                   help="say on stderr where the wall time went: start-up (from the "
+                   "process's start to the loop's), the loop, the files and figures")
     _live_arg(s)
     s.set_defaults(func=_lazy('sim'))
 
-    r = sub.add_parser("run", help="every service as its own process over Zenoh")
+
+def _run_args(r: argparse.ArgumentParser) -> None:
+    from smc.runtime.roles import AUTOPILOTS
+
     _mission_args(r)
     r.add_argument("--speed", type=_speed, default=1.0,
                    help="mission seconds per wall second (default 1)")
@@ -91,18 +194,10 @@ def _parser() -> argparse.ArgumentParser:
                    "for S seconds (repeatable)")
     r.set_defaults(func=_lazy('run'))
 
-    e = sub.add_parser("export", help="the CSV files and figures of an MCAP mission log")
-    e.add_argument("log", type=Path, nargs="+", help="the log (LOG.mcap: with its segments "
-                   "LOG.1.mcap, ... if the recorder was restarted), or a folder holding "
-                   "mission.mcap (and hosts/*/mission.mcap: smc run --hosts); several logs "
-                   "of one mission run are merged into one timeline, the first the primary")
-    e.add_argument("--out", required=True, type=_folder)
-    e.add_argument("--animate", action="store_true",
-                   help="also the mission as an animation: OUT/mission.gif (mission.mp4 too "
-                   "where ffmpeg is installed), at most 200 frames")
-    e.set_defaults(func=_cmd_export)
 
-    st = sub.add_parser("start", help="deployed: wait for the services, announce the start")
+def _start_args(st: argparse.ArgumentParser) -> None:
+    from smc.runtime.roles import AUTOPILOTS
+
     st.add_argument("--scenario", required=True, help="scenario file or shipped name")
     st.add_argument("--zenoh", required=True, help="Zenoh client config (JSON5)")
     st.add_argument("--mission", required=True, type=_mission,
@@ -116,42 +211,13 @@ def _parser() -> argparse.ArgumentParser:
                     "(real autopilots over MAVLink); start waits for those")
     st.set_defaults(func=_lazy('start'))
 
-    sp = sub.add_parser("stop", help="deployed: end the running mission, as its end would")
-    sp.add_argument("--zenoh", required=True, help="Zenoh client config (JSON5)")
-    sp.add_argument("--mission", required=True, type=_mission,
-                    help="mission name (key namespace)")
-    sp.add_argument("--timeout", type=_positive_float, default=30.0,
-                    help="wall seconds for every service to end it (default 30)")
-    sp.set_defaults(func=_cmd_stop)
 
-    b = sub.add_parser("evaluate", aliases=["bench"],
-                       help="seeded Monte-Carlo evaluation of search strategies")
-    bsub = b.add_subparsers(dest="evaluation", required=True)
-    bs = bsub.add_parser("search", help="time to find every target, per setting and strategy")
-    bs.add_argument("--seeds", type=_positive_int, default=20)
-    bs.add_argument("--strategies", default="smc,lawnmower,random")
-    bs.add_argument("--settings", default="perfect,nominal,radius,foliage")
-    bs.add_argument("--vehicles", type=_team_sizes, default=[1], help="team sizes, comma-"
-                    "separated (1,2,4): every cell for each, with the same seeds (default 1)")
-    bs.add_argument("--workers", type=_positive_int, help="processes (default: all cores)")
-    bs.add_argument("--out", required=True, type=_folder)
-    bs.add_argument("--quiet", action="store_true")
-    bs.set_defaults(func=_lazy("search", "evaluate"))
-    bc = bsub.add_parser("coverage", help="phi(t) and its decay for each strategy")
-    bc.add_argument("--vehicles", default="1,4,8")
-    bc.add_argument("--strategies", default="smc,lawnmower,random")
-    bc.add_argument("--duration", type=_positive_float, default=600.0)
-    bc.add_argument("--workers", type=_positive_int)
-    bc.add_argument("--out", required=True, type=_folder)
-    bc.add_argument("--quiet", action="store_true")
-    bc.set_defaults(func=_lazy("coverage", "evaluate"))
-
-    sv = sub.add_parser("service", help="run one service over Zenoh (or mavlink-sim, a "
-                        "simulated PX4 on a MAVLink link)")
-    svs = sv.add_subparsers(dest="name", required=True, metavar="NAME")
+def _service_args(sv: argparse.ArgumentParser) -> None:
     from smc.launch.node import add_arguments
+    from smc.runtime import roles
     from smc_services.mavlink_sim import __main__ as mavlink_sim
 
+    svs = sv.add_subparsers(dest="name", required=True, metavar="NAME")
     for name in roles.SERVICES:
         add_arguments(svs.add_parser(name, help=f"the {name} service"))
     svs.add_parser("mavlink-sim", help="a simulated PX4 vehicle behind MAVLink 2 (no "
@@ -159,24 +225,13 @@ def _parser() -> argparse.ArgumentParser:
     mavlink_sim.add_arguments(svs.choices["mavlink-sim"])
     sv.set_defaults(func=_cmd_service)
 
-    _topic_args(sub.add_parser("topic", help="what a live mission says on its keys: list, "
-                               "echo, hz (as ros2 topic)"))
 
-    dp = sub.add_parser("deploy", help="a deployment's files: each host's Zenoh configs, "
-                        "the systemd units")
-    dps = dp.add_subparsers(dest="deploy", required=True)
+def _deploy_args(dp: argparse.ArgumentParser) -> None:
     from smc.app import deploy_hosts, deploy_units
 
+    dps = dp.add_subparsers(dest="deploy", required=True)
     deploy_hosts.add_arguments(dps)
     deploy_units.add_arguments(dps)
-
-    ck = sub.add_parser("check", help="validate a scenario; print it with its defaults (TOML)")
-    ck.add_argument("scenario", help="scenario file, or the name of a shipped one")
-    ck.set_defaults(func=_cmd_check)
-
-    ls = sub.add_parser("scenarios", help="list the shipped scenarios")
-    ls.set_defaults(func=_cmd_scenarios)
-    return p
 
 
 def _topic_args(t: argparse.ArgumentParser) -> None:
@@ -214,7 +269,20 @@ class _Version(argparse.Action):
         parser.exit(0)
 
 
+def _cluster_args(p: argparse.ArgumentParser) -> None:
+    """Where `smc evaluate` runs its missions (smc.app.cluster)."""
+    p.add_argument("--scheduler", default="local", metavar="local|pool|tcp://HOST:PORT",
+                   help="a Dask LocalCluster of --workers processes (default), this "
+                   "machine's process pool, or the workers of the Dask scheduler at this "
+                   "address (README \"Evaluation\")")
+    p.add_argument("--workers", type=_positive_int,
+                   help="processes of the LocalCluster or pool, one thread each "
+                   "(default: all cores)")
+
+
 def _mission_args(p: argparse.ArgumentParser) -> None:
+    from smc import scenario as scenarios
+
     p.add_argument("scenario", help="scenario file, or the name of a shipped one")
     p.add_argument("--vehicles", type=_positive_int, help="number of vehicles")
     p.add_argument("--duration", type=_positive_float, help="mission time [s] (default T_f)")
@@ -225,89 +293,22 @@ def _mission_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--strategy", choices=scenarios.STRATEGIES,
                    help="how the coordinator steers (default: the scenario's)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _no_figures_arg(p)
+
+
+def _no_figures_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--no-figures", action="store_false", dest="figures",
+                   help="write the data files only (CSV, NPZ; the log), no PNG figures: "
+                   "quicker, for sweeps")
 
 
 def _live_arg(p: argparse.ArgumentParser) -> None:
-    from smc.launch.node import tcp_port
-
-    p.add_argument("--live", nargs="?", type=tcp_port, const=LIVE_PORT, default=None,
+    p.add_argument("--live", nargs="?", type=_tcp_port, const=LIVE_PORT, default=None,
                    metavar="PORT", help="serve the mission live to Foxglove (a viewer, "
                    f"WebSocket on 127.0.0.1:PORT, default {LIVE_PORT}; 0: a free port)")
 
 
 LIVE_PORT = 8765  # Foxglove's own default
-
-
-def _cut(text: str):
-    from smc.launch.hosts_mission import Cut
-
-    try:
-        return Cut.parse(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e).removeprefix(f"--cut {text}: ")) from None
-
-
-def _folder(text: str) -> Path:
-    """A folder's path; an empty one is refused (Path("") is the current folder)."""
-    if not text.strip():
-        raise argparse.ArgumentTypeError("expected a folder, got an empty path")
-    return Path(text)
-
-
-def _mission(text: str) -> str:
-    """A mission name: one plain word of a key (smc.runtime.bus.Keys)."""
-    from smc.runtime.bus import Keys
-
-    try:
-        return Keys(text).mission
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
-def _positive_int(text: str) -> int:
-    v = int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
-    return v
-
-
-def _team_sizes(text: str) -> list[int]:
-    """Team sizes, comma-separated ("1,2,4"): positive integers, each once, smallest first."""
-    try:
-        sizes = [int(x) for x in text.split(",")]
-    except ValueError:
-        sizes = []
-    if not sizes or min(sizes) < 1:
-        raise argparse.ArgumentTypeError("expected team sizes, positive integers separated "
-                                         f"by commas (1,2,4), got {text!r}")
-    return sorted(set(sizes))
-
-
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        v = -1
-    if not 0 <= v < 2**63:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text}")
-    return v
-
-
-def _speed(text: str) -> float:
-    v = _positive_float(text)
-    if v > MAX_SPEED:
-        raise argparse.ArgumentTypeError(f"expected at most x{MAX_SPEED:g}, got {text}")
-    return v
-
-
-MAX_SPEED = 1000.0  # mission seconds per wall second: past this no service keeps up
-
-
-def _positive_float(text: str) -> float:
-    v = float(text)
-    if not v > 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
-    return v
 
 
 def _lazy(name: str, module: str = "missions"):
@@ -333,11 +334,15 @@ def _cmd_topic(args) -> int:
 
 
 def _cmd_check(args) -> int:
+    from smc import scenario as scenarios
+
     sys.stdout.write(scenarios.dumps(scenarios.load(args.scenario)).decode())
     return 0
 
 
 def _cmd_scenarios(args) -> int:
+    from smc import scenario as scenarios
+
     for name in scenarios.shipped():
         print(f"{name:12s} {scenarios.load(name).description}")
     return 0
@@ -353,7 +358,7 @@ def _cmd_service(args) -> int:
 def _cmd_export(args) -> int:
     from smc.app.export import export_logs
 
-    print(export_logs(args.log, args.out, animate=args.animate))
+    print(export_logs(args.log, args.out, animate=args.animate, figures=args.figures))
     return 0
 
 

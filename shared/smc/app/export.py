@@ -6,7 +6,8 @@ The same code serves `smc sim` (messages in memory), `smc run` and `smc export L
 segment of it, LOG.mcap, LOG.1.mcap, ..., when the recorder was restarted). Several hosts'
 logs of one mission run (`smc export A.mcap B.mcap`, or a run folder of `smc run --hosts`
 holding hosts/*/mission.mcap) are merged into one timeline first (log_merge.merge_logs).
-With `animate`, the mission as an animation too (mission.gif: smc.app.animate).
+With `animate`, the mission as an animation too (mission.gif: smc.app.animate); without
+`figures`, the data files only (no PNG: matplotlib is not even imported).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from smc.app import plots, records
+from smc.app import records
 from smc.app.errors import UsageError
 from smc.coverage import MAX_SAMPLE_GAP, CoverageState
 from smc.dynamics import wrap
@@ -193,9 +194,9 @@ def metric(tracks: Tracks, mission: Mission) -> tuple[np.ndarray, np.ndarray]:
 
 
 def write_outputs(messages, mission: Mission, out: Path, title: str = "",
-                  animate: bool = False) -> dict:
-    """Write every file of a mission into `out` (with `animate`, mission.gif too); returns
-    a small summary, its lengths in `units`."""
+                  animate: bool = False, figures: bool = True) -> dict:
+    """Write every file of a mission into `out` (with `animate`, mission.gif too; without
+    `figures`, no PNG); returns a small summary, its lengths in `units`."""
     out.mkdir(parents=True, exist_ok=True)
     tracks, commands, status = collect(messages, Gates.of(mission))
     cmd = commanded(tracks, commands, mission.scenario.vehicle_sim.latency)
@@ -204,20 +205,23 @@ def write_outputs(messages, mission: Mission, out: Path, title: str = "",
     t, phi = metric(tracks, mission)
     records.write_metric(out / "metric.csv", t, phi)
     records.write_prior(out / "prior.npz", mission.grid, mission.density)
-    paths = [(a[:, 1], a[:, 2]) for a in (tracks.by_vehicle[v] for v in tracks.vehicles)]
     units = mission.scenario.region.units
-    plots.trajectory_figure(out / "trajectory.png", mission.grid, mission.density, paths,
-                            mission.zones, title=title, units=units, labels=tracks.vehicles,
-                            fence=mission.fence)
-    plots.metric_figure(out / "metric.png", t, phi, title=title)
     err = tracking_error(tracks, cmd)
-    plots.tracking_figure(out / "tracking.png", tracks.by_vehicle, cmd.by_vehicle,
-                          title=title, units=units, error=err,
-                          summary=tracking_summary(err, units))
+    if figures:
+        from smc.app import plots  # matplotlib: ~1 s to import, only when drawing
+
+        paths = [(a[:, 1], a[:, 2]) for a in (tracks.by_vehicle[v] for v in tracks.vehicles)]
+        plots.trajectory_figure(out / "trajectory.png", mission.grid, mission.density, paths,
+                                mission.zones, title=title, units=units,
+                                labels=tracks.vehicles, fence=mission.fence)
+        plots.metric_figure(out / "metric.png", t, phi, title=title)
+        plots.tracking_figure(out / "tracking.png", tracks.by_vehicle, cmd.by_vehicle,
+                              title=title, units=units, error=err,
+                              summary=tracking_summary(err, units))
     targets = ground_truth(mission.scenario, mission.region, mission.seed)
     seen = looks(messages)
     if targets or final_beliefs(messages) and final_beliefs(messages).tracks:
-        _write_search(out, messages, targets, mission, tracks, seen, title)
+        _write_search(out, messages, targets, mission, tracks, seen, title, figures)
     animation = []
     if animate:
         from smc.app.animate import mission_animation
@@ -246,7 +250,7 @@ def rejections(messages) -> dict[str, dict[str, int]]:
 
 
 def _write_search(out: Path, messages, targets, mission: Mission, tracks: Tracks,
-                  seen: dict[int, np.ndarray], title: str) -> None:
+                  seen: dict[int, np.ndarray], title: str, figures: bool = True) -> None:
     rows = belief_rows(messages)
     with open(out / "targets.csv", "w") as f:
         f.write(TARGETS_HEADER + "\n")
@@ -256,6 +260,10 @@ def _write_search(out: Path, messages, targets, mission: Mission, tracks: Tracks
         f.write(TRUTH_HEADER + "\n")
         for i, t in enumerate(targets):
             f.write(f"{i},{t.x:.6g},{t.y:.6g},{int(t.adversarial)}\n")
+    if not figures:
+        return
+    from smc.app import plots
+
     final = final_beliefs(messages)
     paths = [(a[:, 1], a[:, 2]) for a in (tracks.by_vehicle[v] for v in tracks.vehicles)]
     plots.search_figure(out / "search.png", mission.grid, paths, targets,
@@ -288,22 +296,23 @@ def tracking_summary(err: dict[int, np.ndarray] | None, units: str = "") -> str:
             f"max {e.max():.2f}{u}")
 
 
-def export_mcap(path, out: Path, animate: bool = False) -> dict:
+def export_mcap(path, out: Path, animate: bool = False, figures: bool = True) -> dict:
     """Every file of a mission from its log (all segments; see read_log), or from several
     logs of one mission run merged (a list of them, or a run folder holding
     hosts/*/mission.mcap; the first log is the primary: log_merge); with `animate`, the
-    animation too. The summary's `logs`: each log merged -> the messages it brought."""
+    animation too; without `figures`, no PNG. The summary's `logs`: each log merged -> the
+    messages it brought."""
     paths = [path] if isinstance(path, str | Path) else list(path)
     merged = merge_logs([log for p in paths for log in run_logs(p)])
     more = f" and {len(merged.logs) - 1} more log(s)" if len(merged.logs) > 1 else ""
     summary = write_outputs(merged.messages, Mission.from_scenario(merged.scenario), out,
                             title=f"{merged.scenario.name} (from {Path(paths[0]).name}{more})",
-                            animate=animate)
+                            animate=animate, figures=figures)
     summary["logs"] = dict(zip(merged.logs, merged.added, strict=True))
     return summary
 
 
-def export_logs(paths, out: Path, animate: bool = False) -> str:
+def export_logs(paths, out: Path, animate: bool = False, figures: bool = True) -> str:
     """`smc export`: export_mcap of these logs (or run folders); the line it says. A log
     that is not there, or of another mission run than the first, is a UsageError."""
     logs = [log for p in paths for log in run_logs(p)]
@@ -311,7 +320,7 @@ def export_logs(paths, out: Path, animate: bool = False) -> str:
         if not log.is_file():
             raise UsageError(f"{log}: no such file")
     try:
-        summary = export_mcap(logs, out, animate=animate)
+        summary = export_mcap(logs, out, animate=animate, figures=figures)
     except OtherRun as e:
         raise UsageError(f"{e}: not merged") from None
     n = len(run_segments(logs[0]))

@@ -4,6 +4,7 @@ processes over Zenoh, or announce one to deployed services) and say how it went.
 from __future__ import annotations
 
 import logging
+import os
 import sys
 import threading
 import time
@@ -43,11 +44,13 @@ def sim(args) -> int:
         print(f"smc: warning: {mission.n_vehicles} vehicles do not fit the altitude band at "
               "the minimum separation; some share a layer", file=sys.stderr)
     bar = _bar(mission.duration, f"{sc.name} sim", args.quiet)
+    figures, timings = getattr(args, "figures", True), {}
     wall = time.perf_counter()
     if args.ideal:
-        summary = _sim_ideal(mission, out, bar)
+        summary = _sim_ideal(mission, out, bar, figures, timings)
     else:
-        summary = _sim_services(mission, out, bar, live, getattr(args, "speed", None))
+        summary = _sim_services(mission, out, bar, live, getattr(args, "speed", None),
+                                figures, timings)
     wall = time.perf_counter() - wall
     bar.close()
     phi = summary["phi"]
@@ -59,13 +62,35 @@ def sim(args) -> int:
           f"({mission.duration / wall:.0f}x real time); phi {phi[0]:.3g} -> {phi[-1]:.3g}"
           f"{_tracking_text(summary)}; wrote {out}/")
     _say_rejections(summary)
+    if getattr(args, "timings", False):
+        _say_timings(timings, figures)
     return 0
 
 
-def _sim_services(mission, out: Path, bar, live: int | None = None,
-                  speed: float | None = None) -> dict:
+def _say_timings(timings: dict, figures: bool) -> None:
+    """`smc sim --timings`: where the wall time went, one line on stderr (make bench)."""
+    start = timings["start-up"]
+    print(f"smc: timings: start-up {'?' if start is None else f'{start:.2f}'} s (the "
+          f"process's start to the loop's), loop {timings['loop']:.2f} s, "
+          f"{'files and figures' if figures else 'files'} {timings['outputs']:.2f} s",
+          file=sys.stderr)
+
+
+def _process_age() -> float | None:
+    """Seconds since this process started (Linux: its start time in /proc, to 10 ms), or
+    None where that is not known."""
+    try:
+        stat = Path("/proc/self/stat").read_text()
+        started = int(stat.rsplit(")", 1)[1].split()[19]) / os.sysconf("SC_CLK_TCK")
+        return time.clock_gettime(time.CLOCK_BOOTTIME) - started
+    except (OSError, ValueError, IndexError, AttributeError):
+        return None
+
+
+def _sim_services(mission, out: Path, bar, live: int | None, speed: float | None,
+                  figures: bool, timings: dict) -> dict:
     """The services in one process; `live`: with a viewer on that port, paced to `speed`
-    (default real time) for it to be watched."""
+    (default real time) for it to be watched. `timings` gets the seconds of each phase."""
     from smc.app.export import write_outputs
     from smc.app.simulated import build
 
@@ -77,12 +102,16 @@ def _sim_services(mission, out: Path, bar, live: int | None = None,
         sm.sim.pace(speed or 1.0)
     elif speed is not None:
         sm.sim.pace(speed)
+    timings["start-up"], t0 = _process_age(), time.perf_counter()
     sm.run_until(mission.duration, progress=lambda t: bar.update(round(t) - bar.n),
                  step=10.0 if live is None and speed is None else 0.5)
     sm.stop()
+    timings["loop"], t0 = time.perf_counter() - t0, time.perf_counter()
     title = f"{mission.scenario.name}: {mission.n_vehicles} x {mission.model.label}, " \
             f"{mission.duration:g} s (sim)"
-    return write_outputs(sm.sink.messages, mission, out, title=title)
+    summary = write_outputs(sm.sink.messages, mission, out, title=title, figures=figures)
+    timings["outputs"] = time.perf_counter() - t0
+    return summary
 
 
 def _say_live(port: int) -> None:
@@ -90,30 +119,36 @@ def _say_live(port: int) -> None:
           "Foxglove WebSocket (layout: deploy/foxglove/layout.json)", file=sys.stderr)
 
 
-def _sim_ideal(mission, out: Path, bar) -> dict:
+def _sim_ideal(mission, out: Path, bar, figures: bool, timings: dict) -> dict:
     import numpy as np
 
-    from smc.app import plots, records
+    from smc.app import records
     from smc.app.ideal import simulate
 
     def progress(t: float, phi: float) -> None:
         bar.update(round(t) - bar.n)
         bar.set_postfix_str(f"phi={phi:.4f}", refresh=False)
 
+    timings["start-up"], t0 = _process_age(), time.perf_counter()
     res = simulate(mission, progress)
+    timings["loop"], t0 = time.perf_counter() - t0, time.perf_counter()
     records.write_tracks(out / "trajectory.csv", {
         j: np.column_stack([res.t] + [a[:, j] for a in (res.x, res.y, res.z, res.heading,
                                                          res.speed, res.turn_rate)])
         for j in range(res.x.shape[1])})
     records.write_metric(out / "metric.csv", res.metric_t, res.phi)
     records.write_prior(out / "prior.npz", mission.grid, mission.density)
-    title = f"{mission.scenario.name}: {mission.n_vehicles} x {mission.model.label}, " \
-            f"{mission.duration:g} s (ideal)"
-    paths = [(res.x[:, j], res.y[:, j]) for j in range(res.x.shape[1])]
-    plots.trajectory_figure(out / "trajectory.png", mission.grid, mission.density, paths,
-                            mission.zones, title=title, units=mission.scenario.region.units,
-                            fence=mission.fence)
-    plots.metric_figure(out / "metric.png", res.metric_t, res.phi, title=title)
+    if figures:
+        from smc.app import plots
+
+        title = f"{mission.scenario.name}: {mission.n_vehicles} x {mission.model.label}, " \
+                f"{mission.duration:g} s (ideal)"
+        paths = [(res.x[:, j], res.y[:, j]) for j in range(res.x.shape[1])]
+        plots.trajectory_figure(out / "trajectory.png", mission.grid, mission.density, paths,
+                                mission.zones, title=title,
+                                units=mission.scenario.region.units, fence=mission.fence)
+        plots.metric_figure(out / "metric.png", res.metric_t, res.phi, title=title)
+    timings["outputs"] = time.perf_counter() - t0
     return {"phi": res.phi}
 
 
@@ -243,12 +278,13 @@ def run(args) -> int:
         bar.close()
         print(f"smc: error: {e}", file=sys.stderr)
         if (out / "mission.mcap").exists():
-            _export_quietly(out)
+            _export_quietly(out, getattr(args, "figures", True))
         return errors.MISSION_FAILED
     wall = time.perf_counter() - wall
     bar.close()
     # with --hosts, the vehicle hosts' own logs merged in (what they did while cut off)
-    summary = export_mcap(out if getattr(args, "hosts", False) else launch.mcap, out)
+    summary = export_mcap(out if getattr(args, "hosts", False) else launch.mcap, out,
+                          figures=getattr(args, "figures", True))
     phi = summary["phi"]
     phi_text = f"phi {phi[0]:.3g} -> {phi[-1]:.3g}" if len(phi) else "no metric"
     flown = min(duration, summary["flown"]) if interrupted else duration
@@ -273,11 +309,11 @@ def run(args) -> int:
     return errors.MISSION_FAILED if failed else errors.OK
 
 
-def _export_quietly(out: Path) -> None:
+def _export_quietly(out: Path, figures: bool = True) -> None:
     from smc.app.export import export_mcap
 
     try:
-        export_mcap(out / "mission.mcap", out)
+        export_mcap(out / "mission.mcap", out, figures=figures)
         print(f"smc: exported what was recorded into {out}/", file=sys.stderr)
     except Exception as e:  # the log may be empty if the recorder died first
         print(f"smc: could not export the partial log: {e}", file=sys.stderr)

@@ -8,13 +8,16 @@ is smc.safety.qp.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
-from matplotlib.path import Path as MplPath
 
 from smc.domain import Region
 from smc.scenario import SafetySpec
 from smc.vehicles import Limits, Model
+
+if TYPE_CHECKING:
+    from matplotlib.path import Path as MplPath
 
 TOL = 1e-9  # a barrier row is broken if short by more than this (length/s)
 
@@ -44,6 +47,8 @@ class Barriers:
             self.r_max = limits.v_max / self.omega_b
         self.fence = _fence(spec, region, self.r_max + spec.margin)  # (normals, offsets)
         self.no_fly = [np.asarray(z.polygon, dtype=float) for z in spec.no_fly]
+        from matplotlib.path import Path as MplPath  # matplotlib (~0.3 s): with the filter
+
         self._no_fly_paths = [MplPath(p) for p in self.no_fly]
 
     def n_rows(self, n: int) -> int:
@@ -231,6 +236,8 @@ def min_distance_to_polygon(x, y, poly) -> np.ndarray:
     """Signed distance (positive outside) of points to a polygon, for checks and reports."""
     q = np.stack([np.asarray(x, float), np.asarray(y, float)], axis=-1)
     poly = np.asarray(poly, dtype=float)
+    from matplotlib.path import Path as MplPath
+
     return _outside_distance(q, poly, MplPath(poly))[0]
 
 
