@@ -5,6 +5,7 @@ by plain pymavlink for the refusals of PX4's offboard rules and for bad input.""
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import math
 import os
@@ -38,6 +39,10 @@ heading = 0.5
 START = (20.0, 30.0)  # mission frame, ft
 OFFBOARD, AUTO, LOITER = 6, 4, 3
 POSITION_ONLY = 0b1001_1111_1000  # position and yaw: velocity, acceleration, yaw rate ignored
+# s of LOCAL_POSITION_NED (25 messages at 50 Hz) a position read for a bound is the mean of:
+# one message carries the estimate's white noise ([vehicle_sim] noise_position, 0.5 ft =
+# 0.15 m a sample and axis), which alone crosses a 0.5 m bound now and then
+MEAN_OVER = 0.5
 
 
 def free_udp_port() -> int:
@@ -143,8 +148,14 @@ class Gcs:
     def __init__(self, port: int):
         self.c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
                                             source_component=190)
+        self.positions = collections.deque(maxlen=250)  # (time_boot_ms, x, y, z): 5 s
+        self.c.message_hooks.append(self._heard)
         self.c.wait_heartbeat(timeout=30)
         self.mav = self.c.mav
+
+    def _heard(self, _conn, msg) -> None:
+        if msg.get_type() == "LOCAL_POSITION_NED":
+            self.positions.append((msg.time_boot_ms, msg.x, msg.y, msg.z))
 
     def ack(self, command: int, *params: float, timeout: float = 3.0) -> int:
         p = list(params) + [0.0] * (7 - len(params))
@@ -177,6 +188,15 @@ class Gcs:
         self.c.messages.pop(kind, None)
         return until(kind, lambda: self.c.recv_match(blocking=False) and
                      self.c.messages.get(kind), timeout, every=0.002)
+
+    def position(self, seconds: float = MEAN_OVER) -> tuple[float, float, float]:
+        """NED (m): the mean of the LOCAL_POSITION_NED heard over the vehicle's last `seconds`
+        (by its clock, so a late reader averages the same stretch of flight)."""
+        if not self.positions:
+            raise AssertionError("no LOCAL_POSITION_NED heard yet")
+        newest = self.positions[-1][0]
+        near = [p[1:] for p in self.positions if p[0] > newest - 1000 * seconds]
+        return tuple(sum(c) / len(near) for c in zip(*near, strict=True))
 
     def mode(self) -> tuple[int, int]:
         hb = self.latest("HEARTBEAT")
@@ -356,8 +376,8 @@ def test_takeoff_to_the_commanded_altitude_then_return_home_land_and_disarm(tmp_
             mavlink.MAV_RESULT_ACCEPTED
         until("Hold after the takeoff", lambda: gcs.mode() == (AUTO, LOITER), 20.0)
         gcs.drain(2.0)
-        up = gcs.latest("LOCAL_POSITION_NED")
-        assert abs(up.z + 4.0) < 0.5 and math.hypot(up.x, up.y) < 0.5
+        n, e, d = gcs.position()
+        assert abs(d + 4.0) < 0.5 and math.hypot(n, e) < 0.5
         gcs.stream(1.2, 20.0, 12.0, -5.0, -4.0)  # away, offboard
         assert gcs.ack(mavlink.MAV_CMD_DO_SET_MODE, 1, OFFBOARD) == mavlink.MAV_RESULT_ACCEPTED
         end = time.monotonic() + 20.0
@@ -374,9 +394,9 @@ def test_takeoff_to_the_commanded_altitude_then_return_home_land_and_disarm(tmp_
         end = time.monotonic() + 40.0
         while time.monotonic() < end and gcs.latest("EXTENDED_SYS_STATE").landed_state != \
                 mavlink.MAV_LANDED_STATE_ON_GROUND:
-            highest = min(highest, gcs.c.messages["LOCAL_POSITION_NED"].z)
-        down = gcs.latest("LOCAL_POSITION_NED")
-        assert math.hypot(down.x, down.y) < 1.0 and abs(down.z) < 0.5  # home
+            highest = min(highest, gcs.position()[2])  # the last 0.5 s, every 0.5 s
         assert -5.5 < highest < -4.5  # by RTL_RETURN_ALT
         until("disarmed", lambda: not gcs.latest("HEARTBEAT").base_mode &
               mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 5.0)
+        n, e, d = gcs.position()  # on the ground for COM_DISARM_LAND (2 s) by now
+        assert math.hypot(n, e) < 1.0 and abs(d) < 0.5  # home

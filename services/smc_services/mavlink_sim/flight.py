@@ -70,6 +70,7 @@ class Vehicle:
         self._circle = None  # (key, reference arrays) of a fixed wing's loiter circle
         self._empty = np.zeros(2)
         self._pin()
+        self._load_kernel()
 
     @property
     def ground_velocity(self) -> tuple[float, float]:
@@ -107,6 +108,13 @@ class Vehicle:
             self._pin()
 
     # -- helpers ---------------------------------------------------------------------
+    def _load_kernel(self) -> None:
+        """Have numba load (or compile) the kernel now, with the argument types fly() passes:
+        loaded at the first step in the air, it stopped the loop and its heartbeat for 0.3 s,
+        and for 1 to over 2 s on a loaded machine, where a PX4 never stops."""
+        ap.fly(self.state.copy(), 0, self.spec.physics_dt, 0.0, ap.GOTO, *(self._empty,) * 7,
+               0.0, 0.0, 0.0, 0.0, 0.0, 0.0, np.zeros((0, 2)), self.params)
+
     def _horizontal(self, task: Task):
         """The kernel's mode, reference arrays, goal and speed for the task."""
         none = (self._empty,) * 7
