@@ -255,10 +255,11 @@ def test_bad_target_fields_are_errors(tmp_path):
 
 @pytest.mark.slow
 def test_twenty_seeds_find_and_classify_every_target_and_never_a_false_one():
-    """Measured: 17 of 20 seeds find and classify all four targets within T_f (median
-    284 s), no false confirmation. In the others the vehicle spends its flight time on
-    close targets (nearer than about twice the 25 ft noise) or on rejecting false-alarm
-    tracks, which P_dreq = 1e-5 makes slow; seed 16 finds only one target."""
+    """Measured: 13 of 20 seeds find and classify all four targets within T_f (median over
+    all 20: 385 s), none ends with a false confirmation (one-to-one scoring: duplicates
+    count); the other 7 find 2 or 3. Before GNN, merging and the footprint posterior,
+    17 of 20 counted as found under a scoring that let a target's second confirmed track
+    pass; the SPRT now also starts after the detection that made the track."""
     sc = scenario.load("search")
     scores = []
     for seed in range(20):
