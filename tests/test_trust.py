@@ -229,3 +229,23 @@ def test_a_forged_autopilot_report_never_reaches_the_mission_status():
     assert coord.ctx.rejections.by_reason() == {
         "AutopilotReport: for another vehicle": 200, f"AutopilotReport: {gates.FUTURE}": 200}
     assert not any(s.autopilots for s in status(sm))
+
+
+def test_a_forged_look_never_reaches_fusion():
+    """A look claiming a footprint wider than the camera's, or a detection outside its
+    view, is turned away by the gate fusion applies; a true look passes."""
+    from smc.gates import Gates
+    from smc.messages import Detection, Look
+
+    m = Mission.from_scenario(scenario.load("search"), vehicles=1)
+    g = Gates.of(m)
+    ok = Look(vehicle=0, seq=1, t=10.0, x=100.0, y=100.0, radius=25.0,
+              detections=[Detection(x=110.0, y=95.0, adversarial=False)])
+    assert g.look(ok, 10.0) is None
+    wide = Look(vehicle=0, seq=2, t=10.0, x=100.0, y=100.0, radius=1e6, detections=[])
+    assert g.look(wide, 10.0) == "footprint larger than the camera's"
+    far = Look(vehicle=0, seq=3, t=10.0, x=100.0, y=100.0, radius=25.0,
+               detections=[Detection(x=100.0, y=400.0, adversarial=True)])
+    assert g.look(far, 10.0) == "detection outside the view"
+    assert g.look(Look(vehicle=0, seq=4, t=99.0, x=100.0, y=100.0, radius=25.0,
+                       detections=[]), 10.0) == gates.FUTURE
