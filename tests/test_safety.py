@@ -12,6 +12,7 @@ from smc.messages import TruePose
 from smc.mission import Mission, make_planner
 from smc.safe_rollout import step_with
 from smc.safety import min_distance_to_polygon, min_pair_distance
+from smc.safety.qp import HOLD_MARGIN, INTERIOR
 from smc.scenario import SafetySpec, ScenarioError
 
 TOWER = [[130.0, 130.0], [170.0, 130.0], [170.0, 170.0], [130.0, 170.0]]
@@ -224,19 +225,108 @@ def test_geofence_and_no_fly_hold_for_a_lone_vehicle():
     assert min(free.x.min(), free.y.min()) < -15 or max(free.x.max(), free.y.max()) > 215
 
 
-def test_qp_is_dpp_and_built_once_per_team_size():
-    m = Mission.from_scenario(scenario.load("crowded"), duration=30.0)
-    planner = make_planner(m)
-    planner.warm_up(m.n_vehicles)
-    res_state = m.start
-    from smc.coverage import CoverageState
+TIGHT = dict(tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)  # Clarabel's
 
-    cov = CoverageState(m.basis, m.region, m.mu)
-    planner.plan(res_state, cov, m.altitudes, z0=m.start_z)
-    assert planner.safety.stats.solves > 0  # the packed start needs the filter
-    assert list(planner.safety._qp) == [m.n_vehicles]
-    prob, _ = planner.safety._qp[m.n_vehicles]
-    assert prob.is_dcp(dpp=True)
+
+def test_the_qp_answer_is_the_optimum_an_independent_solver_finds():
+    """The filter's QP (DAQP: every row with INTERIOR of room, else as well as the backup
+    meets it, else slack) against the same problems written in cvxpy and solved by
+    Clarabel (an interior-point solver): on random crowded states, safe and not, the same
+    input where the rows can be met, and no more violation nor cost where they cannot."""
+    cp = pytest.importorskip("cvxpy")
+    m = _crowded()
+    f = make_planner(m).safety
+    f.warm_up(8)
+    rng = np.random.default_rng(5)
+    w = np.tile(f.qp.weights, 8)
+    slack_w = f.qp.slack_weights(8)
+    hard = soft = inner = 0
+    while hard < 40 or soft < 10:
+        p, th, v0, z = _random_states(f, rng, 1, 8, z=(100.0, 130.0))
+        A, b = f.rows(p, th, v0, z, np.zeros((1, 8)))
+        lo = np.column_stack([np.maximum(5.0, v0[0] - 0.35), np.full(8, -0.3)])
+        hi = np.column_stack([np.minimum(10.0, v0[0] + 0.35), np.full(8, 0.3)])
+        ub, u_nom = f.backup(v0[0]), rng.uniform(lo, hi)
+        before = f.stats.slack_steps
+        u = f.solve(A[0], b[0], u_nom, lo, hi, ub)
+        C = A[0].reshape(len(b[0]), 16)
+        ref = ub.ravel()
+        room = C @ ref - b[0]
+        need = np.clip(room, 0.0, HOLD_MARGIN) - room  # the filter's rows, from the backup
+        x, s = cp.Variable(16), cp.Variable(len(b[0]), nonneg=True)
+        cost = cp.sum_squares(cp.multiply(w, ref + x - u_nom.ravel()))
+        cons = [x >= lo.ravel() - ref, x <= hi.ravel() - ref]
+        if f.stats.slack_steps == before:  # met every row: the hard QP's optimum
+            if hard >= 40:
+                continue
+            # first every row with INTERIOR of room; where no input gives it, as the backup
+            for rows in (INTERIOR - room, need):
+                prob = cp.Problem(cp.Minimize(cost), cons + [C @ x >= rows])
+                prob.solve(solver="CLARABEL", **TIGHT)
+                if prob.status == "optimal":
+                    break
+            d = u.ravel() - ref
+            assert (C @ d >= rows - 1e-9).all()  # meets every row it was asked to
+            assert np.sum((w * (u.ravel() - u_nom.ravel())) ** 2) <= cost.value + 1e-9
+            assert u.ravel() == pytest.approx(ref + x.value, abs=1e-4)  # the one optimum
+            hard += 1
+            inner += rows[0] == INTERIOR - room[0]
+        else:
+            if soft >= 10:
+                continue
+            cp.Problem(cp.Minimize(cost + slack_w @ s), cons + [C @ x + s >= need]).solve(
+                solver="CLARABEL", **TIGHT)
+            short = np.maximum(need - C @ (u.ravel() - ref), 0.0)
+            assert slack_w @ short <= slack_w @ s.value * (1 + 1e-6) + 1e-6
+            assert np.sum((w * (u.ravel() - u_nom.ravel())) ** 2) + slack_w @ short <= \
+                cost.value + slack_w @ s.value + 1e-5
+            soft += 1
+    assert inner > 0 and f.stats.failures == 0
+
+
+def test_a_step_integrated_with_the_kernels_own_input_is_the_kernels_step():
+    """`step_with` (the filter's integrator, compiled) fed the input the fused kernel chose
+    lands where the kernel did, for every model: the QP's steps are the kernel's."""
+    from smc.coverage import CoverageState
+    from smc.rollout import rollout
+    from smc.safe_rollout import controls
+
+    for model in ("dubins2", "dubins1", "point"):
+        m = _crowded(model)
+        planner = make_planner(m)
+        cov = CoverageState(m.basis, m.region, m.mu)
+        ks = planner.initial_state(m.start)
+        rec = np.empty((21, m.n_vehicles, 5))
+        ax, ay = m.region.extent
+        ks_end = ks.copy()
+        rollout(int(m.model), 20, m.dt, cov.S.copy(), cov.mu, m.basis.Lambda, planner._ih,
+                ax, ay, planner._lim, ks_end, rec)
+        _, _, _, u = controls(m.model, rec, m.region)
+        state = ks.copy()
+        for k in range(20):
+            state, row = step_with(m.model, m.limits, state, u[k], m.region.scale, m.dt)
+            assert row == pytest.approx(rec[k], abs=1e-9), (model, k)
+        assert state[:, :5] == pytest.approx(ks_end[:, :5], abs=1e-9), model
+
+
+def test_no_fly_distance_sign_agrees_with_matplotlibs_point_in_polygon():
+    """The no-fly barrier's compiled distance to a polygon: its sign against matplotlib's
+    point-in-polygon test, its size against the sampled boundary, on a non-convex polygon
+    (an L) and points around it."""
+    from matplotlib.path import Path
+    from scipy.spatial import cKDTree
+
+    poly = np.array([[0.0, 0.0], [40.0, 0.0], [40.0, 10.0], [10.0, 10.0], [10.0, 40.0],
+                     [0.0, 40.0]])
+    q = np.random.default_rng(7).uniform(-10.0, 50.0, (1000, 2))
+    d = min_distance_to_polygon(q[:, 0], q[:, 1], poly)
+    inside = Path(poly).contains_points(q)
+    assert ((d < 0) == inside).all()
+    # its size: the distance to the boundary, sampled every 0.01 ft
+    t = np.linspace(0.0, 1.0, 4001)[:, None]
+    edge = np.concatenate([a + t * (b - a) for a, b in zip(poly, np.roll(poly, -1, 0))])
+    near = cKDTree(edge).query(q)[0]
+    assert np.abs(d) == pytest.approx(near, abs=0.01)
 
 
 def test_scenario_checks_safety_fields():

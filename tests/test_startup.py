@@ -15,8 +15,8 @@ from smc.mission import Mission
 from smc_services.recorder.mcap_log import McapSink
 
 # what a command pays for only when it needs it: the RLS filters' filterpy (and the
-# scipy.stats it imports), the figures' matplotlib, the safety filter's cvxpy, Zenoh
-HEAVY = ["filterpy", "scipy.stats", "matplotlib", "cvxpy", "zenoh"]
+# scipy.stats it imports), the figures' matplotlib, the safety filter's daqp, Zenoh
+HEAVY = ["filterpy", "scipy.stats", "matplotlib", "daqp", "zenoh"]
 DATA = ["trajectory.csv", "commands.csv", "metric.csv", "prior.npz"]
 
 

@@ -71,6 +71,13 @@ def from_angle(angle, centre, half_range):
     return centre + half_range * np.sin(angle)
 
 
+@register_jitable
+def to_angle_near(x, centre, half_range, near):
+    """`to_angle` of one number (for kernels): on the branch of the angle `near`."""
+    a = math.asin(min(max((x - centre) / half_range, -1.0), 1.0))
+    return a if math.cos(near) >= 0 else math.pi - a
+
+
 def to_angle(x, centre, half_range, near=None):
     """The inverse of `from_angle` (numpy only): arcsin((x - v_a) / v_d), its argument
     clipped into [-1, 1] (the initial conditions of eq. 22); on the branch of the angle

@@ -29,13 +29,15 @@ a step's end, the yaw rate), so each barrier gives one linear row. A heavily wei
 still softens every row: a state outside the set (a gust, a late report, a launch too
 close) must get the best input, not none (FilterStats counts such steps).
 
-The QP is built once per team size with cvxpy parameters (DPP), so a solve only maps new
-parameter values. It is solved only where the SMC command breaks a barrier (elsewhere the
-command is already its solution), its input is kept for `period` while it stays safe, and
-a horizon no step of which breaks a barrier is rolled out by the fused kernel as before.
+The rows of a step are one compiled kernel (smc.safety.kernel) and the QP is solved with
+DAQP, a dual active-set solver for small dense QPs (about 15 us for 8 vehicles). It is
+solved only where the SMC command breaks a barrier (elsewhere the command is already its
+solution), its input is kept for `period` while it stays safe, and the steps between QPs
+run compiled (smc.safe_rollout); a horizon no step of which breaks a barrier is rolled out
+by the fused kernel as before.
 
-The barriers' geometry is smc.safety.barriers, the QP smc.safety.qp; `SafetyFilter` is
-both, as the planner uses them.
+The barriers' geometry is smc.safety.barriers (compiled: smc.safety.kernel), the QP
+smc.safety.qp; `SafetyFilter` is both, as the planner uses them.
 """
 
 from __future__ import annotations
@@ -73,11 +75,6 @@ class SafetyFilter(Barriers):
         """What the filter did (reset by `warm_up`)."""
         return self.qp.stats
 
-    @property
-    def _qp(self) -> dict[int, tuple]:
-        """The QPs built so far: team size -> (cvxpy problem, its parameters)."""
-        return self.qp.problems
-
     def solve(self, A: np.ndarray, b: np.ndarray, u_nom: np.ndarray, lo: np.ndarray,
               hi: np.ndarray, u_backup: np.ndarray | None = None) -> np.ndarray:
         """The input (N, 2) closest to u_nom within [lo, hi] meeting A u >= b
@@ -85,5 +82,5 @@ class SafetyFilter(Barriers):
         return self.qp.solve(A, b, u_nom, lo, hi, u_backup)
 
     def warm_up(self, n: int) -> None:
-        """Compile the QP of a team of n now (the first solve of a size canonicalises it)."""
+        """Load the solver now, not on the first crowded step."""
         self.qp.warm_up(n)

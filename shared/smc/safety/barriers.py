@@ -8,16 +8,13 @@ is smc.safety.qp.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from smc.domain import Region
+from smc.safety import kernel
 from smc.scenario import SafetySpec
 from smc.vehicles import Limits, Model
-
-if TYPE_CHECKING:
-    from matplotlib.path import Path as MplPath
 
 TOL = 1e-9  # a barrier row is broken if short by more than this (length/s)
 
@@ -47,9 +44,11 @@ class Barriers:
             self.r_max = limits.v_max / self.omega_b
         self.fence = _fence(spec, region, self.r_max + spec.margin)  # (normals, offsets)
         self.no_fly = [np.asarray(z.polygon, dtype=float) for z in spec.no_fly]
-        from matplotlib.path import Path as MplPath  # matplotlib (~0.3 s): with the filter
-
-        self._no_fly_paths = [MplPath(p) for p in self.no_fly]
+        # the kernel's arrays: fence half-planes, the zones' vertices end to end
+        self._fence_n, self._fence_o = self.fence if self.fence is not None else \
+            (np.zeros((0, 2)), np.zeros(0))
+        self._polys = np.concatenate(self.no_fly) if self.no_fly else np.zeros((0, 2))
+        self._poly_start = np.cumsum([0] + [len(z) for z in self.no_fly]).astype(np.int64)
 
     def n_rows(self, n: int) -> int:
         pairs = n * (n - 1) // 2 if self.D > 0 else 0
@@ -70,35 +69,14 @@ class Barriers:
         return blocks
 
     def circles(self, p: np.ndarray, theta: np.ndarray, v0: np.ndarray):
-        """The backup's loiter circles and how the inputs move them, vectorised.
-
-        p (..., 2), theta, v0 (...) the speed a step starts with. Returns the centres c
-        (..., 2), radii r (...), and c' = Gc u + gc, r' = gr . u + kr for inputs u:
-        Gc (..., 2, 2), gc (..., 2), gr (..., 2), kr (...)."""
-        shape = theta.shape
-        e = np.stack([np.cos(theta), np.sin(theta)], axis=-1)
-        e_r = np.stack([e[..., 1], -e[..., 0]], axis=-1)  # the heading turned right
-        Gc, gc = np.zeros(shape + (2, 2)), np.zeros(shape + (2,))
-        gr, kr = np.zeros(shape + (2,)), np.zeros(shape)
-        if self.model == Model.POINT:  # c = p, c' = u
-            Gc[:] = np.eye(2)
-            return p.copy(), np.zeros(shape), Gc, gc, gr, kr
-        wb = self.omega_b
-        if self.model == Model.DUBINS1:
-            # the speed is an input: r = v_max / omega_b (a slower circle lies inside it),
-            # c' = (v + r omega) e, zero for the backup (v_max, -omega_b)
-            r = np.full(shape, self.r_max)
-            Gc[..., 0], Gc[..., 1] = e, r[..., None] * e
-        else:
-            # the speed is a state, u = (v at the step's end, omega): r = v0 / omega_b,
-            # c' = v0 (1 + omega / omega_b) e + (v - v0) / (dt omega_b) e_R
-            v0 = np.clip(v0, self.limits.v_min, self.limits.v_max)
-            r = v0 / wb
-            k = 1.0 / (self.dt * wb)
-            Gc[..., 0], Gc[..., 1] = k * e_r, (v0 / wb)[..., None] * e
-            gc = v0[..., None] * e - (k * v0)[..., None] * e_r
-            gr[..., 0], kr = k, -k * v0
-        return p + r[..., None] * e_r, r, Gc, gc, gr, kr
+        """The backup's loiter circles of vehicles at p (T, N, 2) heading theta at speed v0
+        (T, N): centres c (T, N, 2) and radii r (T, N)."""
+        f64 = np.float64
+        lim = self.limits
+        return kernel.circles(int(self.model), np.ascontiguousarray(p, dtype=f64),
+                              np.ascontiguousarray(theta, dtype=f64),
+                              np.ascontiguousarray(v0, dtype=f64), float(self.omega_b),
+                              float(lim.v_min), float(lim.v_max), self.dt)
 
     def rows(self, p: np.ndarray, theta: np.ndarray, v0: np.ndarray, z: np.ndarray,
              zdot: np.ndarray, apart: np.ndarray | None = None):
@@ -109,6 +87,13 @@ class Barriers:
         pairs whose vertical separation stays >= min_separation (`altitudes`; default:
         those that are so far apart now and not closing). Returns A (T, R, N, 2) and
         b (T, R): row r asks sum_i A[r, i] . u_i >= b[r], in length/s.
+
+        The backup's circle of a vehicle at p heading theta is c = p + r e_R (e_R the
+        heading turned right), r = v0 / omega_b (DUBINS2), v_max / omega_b (DUBINS1), 0
+        (the point mass, c = p); c' and r' are linear in the inputs, so each barrier h
+        (pair: g |g| + dz^2 - D^2, g the discs' gap less the margin; fence edge and no-fly
+        zone: the distance of c inside less r and the margin) gives one row of
+        h' >= -gamma h (`kernel.barrier_rows`).
         """
         return self._barriers(p, theta, v0, z, zdot, apart)[:2]
 
@@ -117,60 +102,25 @@ class Barriers:
         return self._barriers(p, theta, v0, z, np.zeros_like(z))[2]
 
     def _barriers(self, p, theta, v0, z, zdot, apart=None):
-        T, N = theta.shape
-        c, r, Gc, gc, gr, kr = self.circles(p, theta, v0)
-        m = self.spec.margin
-        A_parts, b_parts, h_parts = [], [], []
-        if self.D > 0 and N > 1:
+        T, N = np.shape(theta)
+        f64 = np.float64
+        p, theta, v0, z, zdot = (np.ascontiguousarray(a, dtype=f64)
+                                 for a in (p, theta, v0, z, zdot))
+        if apart is None:
             i, j = np.triu_indices(N, 1)
-            dc = c[:, i] - c[:, j]  # (T, P, 2)
-            dz = z[:, i] - z[:, j]
-            dist = np.maximum(np.linalg.norm(dc, axis=-1), 1e-9)
-            nrm = dc / dist[..., None]
-            g = dist - r[:, i] - r[:, j] - m  # the discs' gap less the margin
-            h = g * np.abs(g) + dz ** 2 - self.D ** 2
-            # h' = 2 |g| g' + 2 dz dz', g' = n . (c_i' - c_j') - r_i' - r_j'; the row is
-            # divided by 2 max(|g|, 1) (well scaled; at g = 0 only the climbs are in it)
-            k = 2.0 * np.maximum(np.abs(g), 1.0)
-            w = 2.0 * np.abs(g) / k
-            P = np.arange(len(i))
-            A = np.zeros((T, len(i), N, 2))
-            A[:, P, i] = w[..., None] * (np.einsum("tpa,tpab->tpb", nrm, Gc[:, i]) - gr[:, i])
-            A[:, P, j] = -w[..., None] * (np.einsum("tpa,tpab->tpb", nrm, Gc[:, j])
-                                          + gr[:, j])
-            const = w * (np.einsum("tpa,tpa->tp", nrm, gc[:, i] - gc[:, j])
-                         - kr[:, i] - kr[:, j])
-            dzdot = zdot[:, i] - zdot[:, j]
-            b = (-self.gamma * h - 2 * dz * dzdot) / k - const
-            # vertically at least D apart from now on: safe whatever either does, so the
-            # row is left out (else the barrier would turn them for nothing)
-            if apart is None:
-                apart = (np.abs(dz) >= self.D) & (dz * dzdot >= 0)
-            A[apart] = 0.0
-            b[apart] = -1.0
-            A_parts.append(A)
-            b_parts.append(b)
-            h_parts.append(np.where(apart, np.inf, h))
-        V = np.arange(N)
-        zones = []
-        if self.fence is not None:
-            normals, offsets = self.fence  # inward, h = n . c - o - r - margin per edge
-            for n_e, o_e in zip(normals, offsets, strict=True):
-                zones.append((c @ n_e - o_e, np.broadcast_to(n_e, c.shape)))
-        for poly, path in zip(self.no_fly, self._no_fly_paths, strict=True):
-            d, away = _outside_distance(c, poly, path)  # signed, positive outside
-            zones.append((d, away))
-        for d, n_in in zones:
-            h = d - r - m
-            A = np.zeros((T, N, N, 2))
-            A[:, V, V] = np.einsum("tna,tnab->tnb", n_in, Gc) - gr
-            const = np.einsum("tna,tna->tn", n_in, gc) - kr
-            A_parts.append(A)
-            b_parts.append(-self.gamma * h - const)
-            h_parts.append(h)
-        if not A_parts:
-            return np.zeros((T, 0, N, 2)), np.zeros((T, 0)), np.zeros((T, 0))
-        return tuple(np.concatenate(x, axis=1) for x in (A_parts, b_parts, h_parts))
+            dz, dzdot = z[:, i] - z[:, j], zdot[:, i] - zdot[:, j]
+            apart = (np.abs(dz) >= self.D) & (dz * dzdot >= 0)
+        apart = np.ascontiguousarray(np.broadcast_to(apart, (T, N * (N - 1) // 2)))
+        return kernel.barrier_rows(int(self.model), p, theta, v0, z, zdot, apart,
+                                   *self.kernel_args)
+
+    @property
+    def kernel_args(self) -> tuple:
+        """The barriers' parameters as `kernel.barrier_rows` takes them after the states."""
+        lim = self.limits
+        return (float(self.D), float(self.gamma), float(self.spec.margin), self.dt,
+                float(self.omega_b), float(lim.v_min), float(lim.v_max), self._fence_n,
+                self._fence_o, self._polys, self._poly_start)
 
     def broken(self, A: np.ndarray, b: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Per step: does u (T, N, 2) break any barrier row?"""
@@ -234,11 +184,11 @@ def fence_polygon(spec: SafetySpec, region: Region) -> np.ndarray | None:
 
 def min_distance_to_polygon(x, y, poly) -> np.ndarray:
     """Signed distance (positive outside) of points to a polygon, for checks and reports."""
-    q = np.stack([np.asarray(x, float), np.asarray(y, float)], axis=-1)
-    poly = np.asarray(poly, dtype=float)
-    from matplotlib.path import Path as MplPath
-
-    return _outside_distance(q, poly, MplPath(poly))[0]
+    x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+    d = kernel.outside_distances(np.ascontiguousarray(x.ravel()),
+                                 np.ascontiguousarray(y.ravel()),
+                                 np.ascontiguousarray(poly, dtype=float))
+    return d.reshape(x.shape)
 
 
 def min_pair_distance(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -274,21 +224,3 @@ def _fence(spec: SafetySpec, region: Region, rho: float):
         raise ValueError(f"geofence: its largest inner disc ({inside:.3g}) is smaller than "
                          f"the vehicles' loiter circle and margin ({rho:.3g})")
     return nrm, off
-
-
-def _outside_distance(q: np.ndarray, poly: np.ndarray, path: MplPath):
-    """Signed distance of points q (..., 2) to a polygon (positive outside) and the unit
-    direction in which it grows (away from the nearest boundary point)."""
-    a = poly
-    e = np.roll(poly, -1, axis=0) - poly
-    rel = q[..., None, :] - a  # (..., E, 2)
-    s = np.clip(np.einsum("...ea,ea->...e", rel, e) / np.einsum("ea,ea->e", e, e), 0.0, 1.0)
-    diff = rel - s[..., None] * e  # from the nearest point of each edge to q
-    dist = np.linalg.norm(diff, axis=-1)
-    k = dist.argmin(axis=-1)
-    d = np.take_along_axis(dist, k[..., None], axis=-1)[..., 0]
-    vec = np.take_along_axis(diff, k[..., None, None], axis=-2)[..., 0, :]
-    inside = path.contains_points(q.reshape(-1, 2)).reshape(q.shape[:-1])
-    sign = np.where(inside, -1.0, 1.0)
-    nrm = sign[..., None] * vec / np.maximum(d, 1e-9)[..., None]
-    return sign * d, nrm

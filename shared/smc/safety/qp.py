@@ -1,15 +1,19 @@
 """The CBF-QP of the safety filter (smc.safety): the input closest to SMC's that meets
-every barrier row, each row softened by a heavily weighted slack.
+every barrier row, solved with DAQP (a dual active-set solver for small dense QPs).
 
-The QP of a team size is built once with cvxpy parameters (DPP), so a solve only maps new
-parameter values; it is solved for the change from a reference input (the backup).
+It is solved for the change from a reference input (the backup), whose rows are well
+scaled, in up to three tries: every row with INTERIOR of room (an input strictly inside
+the set, where one exists); else every row at least as well met as the backup meets it
+(inside the safe set the backup meets every row, so this always has an answer there);
+only a state already outside the set (a gust, a late report, a launch too close) gets the
+soft QP, every row softened by a heavily weighted slack, so that it still gets the best
+input, not none.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-import warnings
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -24,9 +28,16 @@ log = logging.getLogger("smc.safety")
 # state already outside the safe set needs slack (the backup answers every row otherwise);
 # then vehicles and no-fly zones come before the geofence.
 SLACK_WEIGHT = {"pair": 1e5, "no_fly": 1e5, "fence": 1e4}
+SLACK_CURVATURE = 1e-3  # a slack's quadratic cost, which DAQP needs (H positive definite):
+#                         at a slack of 1 length/s it is 1e-8 of its linear cost
 HOLD_MARGIN = 0.2  # the QP asks this much more of each row (length/s), so its input stays
 #                    safe for the next steps as the geometry moves; never more than h' >= 0
 #                    near a barrier's edge, which the backup gives
+INTERIOR = 0.05  # first asked of every row (length/s): an input strictly inside the set
+#                  where there is one, so that tracking error does not put the next plan's
+#                  start outside it (an exact answer on the edge, h' = 0, left no room:
+#                  docs/results.md)
+OPTIMAL, INFEASIBLE = 1, -1  # DAQP's exit flags
 
 
 @dataclass
@@ -56,45 +67,51 @@ class BarrierQP:
         else:
             self.weights = np.array([1.0 / (lim.v_max - lim.v_min),
                                      1.0 / (lim.w_max - lim.w_min)])
-        self.problems: dict[int, tuple] = {}  # team size -> (cvxpy problem, its parameters)
+        self._slack_w: dict[int, np.ndarray] = {}  # team size -> each row's slack weight
+        self._costs: dict[int, tuple] = {}  # team size -> (H, w^2)
         self.stats = FilterStats()
 
     def solve(self, A: np.ndarray, b: np.ndarray, u_nom: np.ndarray, lo: np.ndarray,
               hi: np.ndarray, u_backup: np.ndarray | None = None) -> np.ndarray:
         """The input closest to u_nom (weighted) within [lo, hi] meeting A u >= b, rows
-        softened by a heavily weighted slack so a crowded step still gets an answer; if
-        the solver fails, u_backup (the backup manoeuvre, `Barriers.backup`), else u_nom
-        clipped.
+        softened by a heavily weighted slack where no input meets them all; if the solver
+        fails, u_backup (the backup manoeuvre, `Barriers.backup`), else u_nom clipped.
 
         A: (R, N, 2), b: (R,), u_nom, lo, hi: (N, 2). Returns u (N, 2)."""
         N = u_nom.shape[0]
-        prob, par = self.problem(N)
-        i1, i2, _ = self._layout(N)
         R = len(b)
         dt = 0.0  # the solver's time (none if it is not reached)
+        slack = 0.0
         ref = np.clip(u_nom if u_backup is None else u_backup, np.minimum(lo, hi), hi)
         try:
-            C = np.concatenate([A[np.arange(R), i1], A[np.arange(R), i2]], axis=1)
-            C[i1 == i2, 2:] = 0.0  # a one-vehicle row
-            # solved for the change from a reference input (the backup), whose rows are
-            # well scaled where the absolute ones are not (DUBINS2's speed moves the circles
-            # fast)
-            room = np.einsum("rnb,nb->r", A, ref) - b  # how far the reference meets each row
+            import daqp
+
+            C = A.reshape(R, 2 * N)
+            room = C @ ref.ravel() - b  # how far the reference meets each row
             # ask HOLD_MARGIN more, so the input stays safe for the next steps, but never
             # more than the backup gives (it meets every row of a safe state)
             extra = HOLD_MARGIN if u_backup is None else np.clip(room, 0.0, HOLD_MARGIN)
-            par["C"].value = C  # cvxpy refuses NaN or inf here: a failure, below
-            par["b"].value = extra - room
-            par["u_nom"].value = (u_nom - ref).ravel()
-            par["lo"].value = (np.minimum(lo, hi) - ref).ravel()
-            par["hi"].value = (hi - ref).ravel()
-            with warnings.catch_warnings():  # an inaccurate answer is checked like any other
-                warnings.simplefilter("ignore", UserWarning)
-                t0 = time.perf_counter()
-                prob.solve(solver="CLARABEL")
-                dt = time.perf_counter() - t0
-            ok = prob.status in ("optimal", "optimal_inaccurate") and \
-                np.isfinite(par["u"].value).all()
+            H, w2 = self._cost(N)
+            f = -2.0 * w2 * (u_nom - ref).ravel()
+            upper = np.concatenate([(hi - ref).ravel(), np.full(R, np.inf)])
+            lower = np.concatenate([(np.minimum(lo, hi) - ref).ravel(), extra - room])
+            if not (np.isfinite(C).all() and np.isfinite(f).all()
+                    and np.isfinite(lower).all() and np.isfinite(upper[:2 * N]).all()):
+                raise ValueError("a barrier row, bound or command is not finite")
+            t0 = time.perf_counter()
+            x, flag = None, INFEASIBLE
+            if u_backup is not None:  # first: INTERIOR of room on every row, if any input
+                inner = lower.copy()  # gives it (C delta >= INTERIOR - room)
+                inner[2 * N:] = INTERIOR - room
+                x, _, flag, _ = daqp.solve(H, f, C, upper, inner)
+            if flag != OPTIMAL:  # C delta >= extra - room, which the backup (delta = 0) meets
+                x, _, flag, _ = daqp.solve(H, f, C, upper, lower)
+            if flag == INFEASIBLE:  # outside the safe set: the soft QP, slack s >= 0
+                x, slack = self._soft(N, C, H, f, upper, lower)
+            elif flag != OPTIMAL:  # an iteration limit, cycling: not an answer
+                raise RuntimeError(f"DAQP exit flag {flag}")
+            dt = time.perf_counter() - t0
+            ok = x is not None and np.isfinite(x).all()
         except Exception as e:  # a solver failure must not stop the planner
             ok = False
             if self.stats.failures == 0:
@@ -106,49 +123,49 @@ class BarrierQP:
             st.failures += 1
             fallback = u_nom if u_backup is None else u_backup
             return np.clip(fallback, lo, hi)
-        slack = float(par["slack"].value.max()) if len(b) else 0.0
         if slack > 1e-6:
             st.slack_steps += 1
             st.max_slack = max(st.max_slack, slack)
-        return np.clip(ref + par["u"].value.reshape(N, 2), lo, hi)
+        return np.clip(ref + x[:2 * N].reshape(N, 2), lo, hi)
+
+    def _soft(self, N, C, H, f, upper, lower):
+        """min the cost + sum_r W_r s_r over (delta, s), C delta + s >= need, s >= 0:
+        (delta, largest slack), or (None, 0) if even that fails."""
+        import daqp
+
+        R = C.shape[0]
+        Hs = np.zeros((2 * N + R, 2 * N + R))
+        Hs[:2 * N, :2 * N] = H
+        Hs[2 * N:, 2 * N:] = np.diag(np.full(R, SLACK_CURVATURE))
+        Cs = np.concatenate([C, np.eye(R)], axis=1)
+        x, _, flag, _ = daqp.solve(
+            Hs, np.concatenate([f, self.slack_weights(N)]), Cs,
+            np.concatenate([upper[:2 * N], np.full(R, np.inf), upper[2 * N:]]),
+            np.concatenate([lower[:2 * N], np.zeros(R), lower[2 * N:]]))
+        if flag != OPTIMAL:
+            return None, 0.0
+        return x[:2 * N], float(x[2 * N:].max(initial=0.0))
+
+    def _cost(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The QP's Hessian H = 2 diag(w^2) over the inputs of n vehicles, and w^2."""
+        if n not in self._costs:
+            w2 = np.tile(self.weights ** 2, n)
+            self._costs[n] = (np.diag(2.0 * w2), w2)
+        return self._costs[n]
+
+    def slack_weights(self, n: int) -> np.ndarray:
+        """Each row's slack weight (SLACK_WEIGHT of its kind), in `Barriers.rows` order."""
+        if n not in self._slack_w:
+            self._slack_w[n] = np.concatenate(
+                [np.full(len(a), SLACK_WEIGHT[kind]) for kind, a, _ in
+                 self.barriers.row_blocks(n)] or [np.zeros(0)])
+        return self._slack_w[n]
 
     def warm_up(self, n: int) -> None:
-        """Compile the QP of a team of n now (the first solve of a size canonicalises it)."""
-        if self.barriers.n_rows(n) == 0:
-            return
+        """Load the solver now (its first call), not on the first crowded step."""
         R = self.barriers.n_rows(n)
+        if R == 0:
+            return
         u = np.ones((n, 2))
         self.solve(np.zeros((R, n, 2)), np.full(R, -1.0), u, u - 1, u + 1)
         self.stats = FilterStats()
-
-    def problem(self, n: int):
-        """The QP of a team of n, built once (DPP): each barrier row is four coefficients
-        (the inputs of its two vehicles) times those inputs, so a solve maps few values."""
-        if n not in self.problems:
-            import cvxpy as cp
-
-            i1, i2, slack_w = self._layout(n)
-            R = len(i1)
-            u = cp.Variable(2 * n)
-            slack = cp.Variable(R, nonneg=True)
-            par = {"C": cp.Parameter((R, 4)), "b": cp.Parameter(R),
-                   "u_nom": cp.Parameter(2 * n), "lo": cp.Parameter(2 * n),
-                   "hi": cp.Parameter(2 * n)}
-            U = cp.vstack([u[2 * i1], u[2 * i1 + 1], u[2 * i2], u[2 * i2 + 1]]).T  # (R, 4)
-            lhs = cp.sum(cp.multiply(par["C"], U), axis=1)
-            w = np.tile(self.weights, n)
-            cost = cp.sum_squares(cp.multiply(w, u - par["u_nom"])) + slack_w @ slack
-            prob = cp.Problem(cp.Minimize(cost), [lhs + slack >= par["b"],
-                                                  u >= par["lo"], u <= par["hi"]])
-            assert prob.is_dcp(dpp=True)
-            par["u"], par["slack"] = u, slack
-            self.problems[n] = (prob, par)
-        return self.problems[n]
-
-    def _layout(self, n: int):
-        """Vehicles of each row (i1, i2) and its slack weight, in `Barriers.rows` order."""
-        blocks = self.barriers.row_blocks(n)
-        i1 = np.concatenate([a for _, a, _ in blocks])
-        i2 = np.concatenate([b for _, _, b in blocks])
-        w = np.concatenate([np.full(len(a), SLACK_WEIGHT[kind]) for kind, a, _ in blocks])
-        return i1, i2, w
