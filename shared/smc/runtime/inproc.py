@@ -35,7 +35,13 @@ class Simulation:
         self._heap: list = []
         self._now: deque = deque()  # events due at the current time, in the order scheduled
         self._seq = itertools.count()
+        self._sub_seq = itertools.count()
         self._subs: list[tuple[str, type, Handler, InProcBus]] = []
+        # the subscriptions by key expression, those without wildcards apart, so that the
+        # routes of a new key are found without matching it against every subscription
+        # (a fleet has thousands); each in subscription order, the order of delivery
+        self._exact: dict[str, list] = {}
+        self._wild: dict[str, list] = {}
         self._route_cache: dict[str, list] = {}
         self._alive: dict[str, InProcBus] = {}
         self._watchers: list[tuple[str, AliveHandler, InProcBus]] = []
@@ -88,8 +94,7 @@ class Simulation:
     def _publish(self, key: str, data: bytes) -> None:
         routes = self._route_cache.get(key)
         if routes is None:
-            routes = [s for s in self._subs if key_matches(s[0], key)]
-            self._route_cache[key] = routes
+            routes = self._route_cache[key] = self._routes(key)
         parts = key.split("/", 3)
         physical = len(parts) > 2 and parts[2] == "sim"  # smc/<m>/sim/...: the world itself
         for _, kind, handler, bus in routes:
@@ -127,9 +132,23 @@ class Simulation:
             self.schedule(self.t + self.delay, self._deliver, asker, key,
                           bus.codec.encode(msg), kind, handler)
 
+    def _routes(self, key: str) -> list:
+        """The subscriptions a key matches, in the order they were made."""
+        found = list(self._exact.get(key, ()))
+        for pattern, entries in self._wild.items():
+            if key_matches(pattern, key):
+                found += entries
+        found.sort(key=lambda e: e[0])
+        return [entry for _, entry in found]
+
     def _subscribe(self, entry) -> None:
         self._subs.append(entry)
-        self._route_cache.clear()
+        keyexpr = entry[0]
+        index = self._wild if "*" in keyexpr else self._exact
+        index.setdefault(keyexpr, []).append((next(self._sub_seq), entry))
+        for key, routes in self._route_cache.items():  # the newest subscription comes last
+            if key == keyexpr or (index is self._wild and key_matches(keyexpr, key)):
+                routes.append(entry)
 
     def _set_alive(self, key: str, bus: InProcBus, alive: bool) -> None:
         if alive:
@@ -146,6 +165,11 @@ class Simulation:
 
     def _close(self, bus: InProcBus) -> None:
         self._subs = [s for s in self._subs if s[3] is not bus]
+        for index in (self._exact, self._wild):
+            for keyexpr in list(index):
+                index[keyexpr] = [e for e in index[keyexpr] if e[1][3] is not bus]
+                if not index[keyexpr]:
+                    del index[keyexpr]
         self._route_cache.clear()
         self._watchers = [w for w in self._watchers if w[2] is not bus]
         self._queryables = [q for q in self._queryables if q[2] is not bus]
