@@ -82,41 +82,6 @@ def replan_ms(N: int = 8) -> float:
     return best_of(lambda: planner.plan(state, cov, z)) * 1e3
 
 
-def safety_cost(duration: float = 60.0) -> dict:
-    """The CBF-QP filter's cost on `crowded` (8 vehicles, 4 layers, fence, no-fly zone):
-    the bare model loop (`smc sim --ideal`) with and without the filter."""
-    import msgspec
-
-    from smc import mission, scenario
-    from smc.app import ideal
-
-    sc = scenario.load("crowded")
-    made = []
-
-    def planner_of(m):
-        made.append(mission.make_planner(m))
-        return made[-1]
-
-    out = {}
-    for label, s in (("with", sc), ("without", msgspec.structs.replace(
-            sc, safety=scenario.SafetySpec()))):
-        m = mission.Mission.from_scenario(s, duration=duration)
-        orig, ideal.make_planner = ideal.make_planner, planner_of
-        try:
-            t0 = time.perf_counter()
-            res = ideal.simulate(m)
-            out[label] = time.perf_counter() - t0
-            out[f"phi_{label}"] = float(res.phi[-1])
-        finally:
-            ideal.make_planner = orig
-    st = made[0].safety.stats
-    replans = st.plans
-    out.update(replans=replans, steps=st.steps, solves=st.solves,
-               solve_ms=1e3 * float(np.median(st.solve_times)) if st.solve_times else 0.0,
-               slack=st.slack_steps, filtered=st.filtered_plans)
-    return out
-
-
 def sim_rtf(vehicles: int = 4, duration: float = 600.0) -> tuple[float, float]:
     """Real-time factor of the services on the in-process bus (what `smc sim` runs),
     without and with exporting the files; best of three."""
@@ -326,15 +291,9 @@ def main(argv: list[str] | None = None) -> int:
     for n in (50, 500):
         print(f"  {n}x{n} grid: {mu_ms(n):8.3f} ms")
     print(f"one replan (N = 8, horizon 5 s at dt 0.05 s): {replan_ms(8):.2f} ms")
-    sf = safety_cost()
-    extra = (sf["with"] - sf["without"]) / sf["steps"] * 1e3
-    print(f"safety filter (crowded, 8 vehicles, 60 s, bare model loop): {sf['with']:.1f} s "
-          f"with vs {sf['without']:.1f} s without ({sf['with'] / sf['without']:.1f}x); "
-          f"{sf['filtered']}/{sf['replans']} replans filtered, QPs on "
-          f"{100 * sf['solves'] / sf['steps']:.0f} % of planner steps, median QP "
-          f"{sf['solve_ms']:.2f} ms, {sf['slack']} with slack; "
-          f"{extra:.2f} ms per planner step on average; phi at 60 s "
-          f"{sf['phi_with']:.4f} with vs {sf['phi_without']:.4f} without")
+    from smc.app.safety_bench import report as safety_report
+
+    safety_report()
     if args.skip_runtime:
         return 0
     from smc.app.startup_bench import report
