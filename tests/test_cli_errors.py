@@ -34,6 +34,18 @@ def test_bad_flags(tmp_path, args, words):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize("scenario, vehicles, words", [
+    ("bimodal", "1025", ["vehicles.count", "1..1024", "1025"]),
+    # the safety filter's QP is over the whole team: a team it cannot filter in time is
+    # refused, not flown unfiltered
+    ("crowded", "33", ["vehicles.count", "safety filter", "at most 32", "33"]),
+])
+def test_a_team_too_large_is_refused(tmp_path, scenario, vehicles, words):
+    one_line_error(smc("sim", scenario, "--vehicles", vehicles, "--out", str(tmp_path / "o")),
+                   *words)
+    assert not (tmp_path / "o").exists()
+
+
 def test_an_empty_out_is_refused_not_taken_for_the_current_folder(tmp_path):
     p = subprocess.run([sys.executable, "-m", "smc.app.cli", "sim", "bimodal", "--out", ""],
                        capture_output=True, text=True, timeout=300, cwd=tmp_path,

@@ -18,6 +18,7 @@ from smc.basis import Basis
 from smc.domain import Grid, Region
 from smc.geofence import ConvexFence
 from smc.scenario import Scenario, ScenarioError
+from smc.scenario.sections import MAX_FILTERED_VEHICLES, MAX_VEHICLES
 from smc.vehicles import Limits, Model, TeamState
 
 log = logging.getLogger(__name__)
@@ -102,8 +103,12 @@ class Mission:
         mu = basis.decompose(density)
 
         n = vs.count if vehicles is None else vehicles
-        if not 1 <= n <= 256:
-            raise fail("vehicles.count", f"expected 1..256 vehicles, got {n}")
+        if not 1 <= n <= MAX_VEHICLES:
+            raise fail("vehicles.count", f"expected 1..{MAX_VEHICLES} vehicles, got {n}")
+        if sc.safety.enabled and n > MAX_FILTERED_VEHICLES:
+            raise fail("vehicles.count", f"the safety filter ([safety]) takes at most "
+                       f"{MAX_FILTERED_VEHICLES} vehicles (its QP is over the whole team), "
+                       f"got {n}")
         seed = ms.seed if seed is None else seed
         limits = Limits(vs.speed[0], vs.speed[1], vs.turn_rate[0], vs.turn_rate[1],
                         vs.accel[0], vs.accel[1], vs.angular_accel[0], vs.angular_accel[1],

@@ -8,6 +8,11 @@ from typing import ClassVar, Literal, get_args
 
 import msgspec
 
+MAX_VEHICLES = 1024  # a mission's vehicles (1,000 fly in one process: README, `make bench`)
+# the safety filter's QP is over the whole team, its pair rows N (N - 1) / 2, every step: a
+# team it would take longer than the mission to filter is refused, not flown unfiltered
+MAX_FILTERED_VEHICLES = 32
+
 Strategy = Literal["smc", "lawnmower", "random"]  # how the coordinator steers the vehicles
 STRATEGIES: tuple[str, ...] = get_args(Strategy)
 Pair = tuple[float, float]
@@ -166,8 +171,8 @@ class VehiclesSpec(_Spec):
                                          "min_vertical_separation": 1}
 
     def __post_init__(self) -> None:
-        if not 1 <= self.count <= 256:
-            raise ValueError(f"count: expected 1..256 vehicles, got {self.count}")
+        if not 1 <= self.count <= MAX_VEHICLES:
+            raise ValueError(f"count: expected 1..{MAX_VEHICLES} vehicles, got {self.count}")
         _range("speed", self.speed)
         if self.speed[0] < 0:
             raise ValueError(f"speed: expected v_min >= 0, got {self.speed[0]}")
