@@ -324,7 +324,8 @@ def test_no_fly_distance_sign_agrees_with_matplotlibs_point_in_polygon():
     assert ((d < 0) == inside).all()
     # its size: the distance to the boundary, sampled every 0.01 ft
     t = np.linspace(0.0, 1.0, 4001)[:, None]
-    edge = np.concatenate([a + t * (b - a) for a, b in zip(poly, np.roll(poly, -1, 0))])
+    ends = zip(poly, np.roll(poly, -1, 0), strict=True)
+    edge = np.concatenate([a + t * (b - a) for a, b in ends])
     near = cKDTree(edge).query(q)[0]
     assert np.abs(d) == pytest.approx(near, abs=0.01)
 

@@ -318,6 +318,9 @@ def main(argv: list[str] | None = None) -> int:
               f"states per vehicle {r['states']}/{r['states_expected']}, tracking p99 "
               f"{r['tracking_p99']:.2f}: {'kept up' if kept else 'fell behind'}; "
               f"goal 50x: {'met' if kept and speed >= 50 else 'not met'}")
+    from smc.app.fleet_bench import report as fleet_hosts
+
+    fleet_hosts()  # --per-host against a process per vehicle (smc.app.fleet_bench)
     from smc.app.live_bench import live_cost
 
     for r in live_cost(10.0) + live_cost(20.0, pairs=2):  # x20 saturates the 2 cores

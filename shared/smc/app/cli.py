@@ -5,12 +5,13 @@
     smc sim|run ... --live [PORT]     (the mission live in Foxglove; sim paced to --speed)
     smc sim|run ... --no-figures      (the data files only: no PNG figures, for sweeps)
     smc run ... --hosts [--cut VEHICLE:T:S]   (hosts in network namespaces, a datalink cut)
+    smc run ... --per-host K          (K vehicles per vehicle-sim and atr-sensor process)
     smc export LOG.mcap|DIR [MORE.mcap ...] --out DIR [--animate] [--no-figures]
                                       (hosts' logs merged)
     smc start --scenario FILE --zenoh CONFIG --mission NAME [--speed X] [--duration S]
     smc stop --zenoh CONFIG --mission NAME [--timeout S]
-    smc service NAME --scenario FILE --zenoh CONFIG [--id N] [--mission NAME] [--log PATH]
-                     [--state DIR]
+    smc service NAME --scenario FILE --zenoh CONFIG [--id N|A-B|A,B,C] [--mission NAME]
+                     [--log PATH] [--state DIR]   (several ids: one fleet host of them)
     smc evaluate search|coverage [--vehicles 1,2,4] [...] --out DIR   (seeded Monte-Carlo,
                  docs/results.md; `smc bench` is the same command)
     smc topic list --zenoh CONFIG [--mission NAME] [--seconds S]
@@ -192,6 +193,10 @@ def _run_args(r: argparse.ArgumentParser) -> None:
     r.add_argument("--cut", action="append", default=[], type=_cut, metavar="VEHICLE:T:S",
                    help="with --hosts: take that vehicle's datalink down at mission time T "
                    "for S seconds (repeatable)")
+    r.add_argument("--per-host", type=_positive_int, default=1, metavar="K",
+                   help="each vehicle-sim and atr-sensor process hosts K vehicles (ids 0 to "
+                   "K-1, K to 2K-1, ...): ceil(N/K) of each instead of N; every vehicle's "
+                   "keys and liveliness as with a process each (default 1)")
     r.set_defaults(func=_lazy('run'))
 
 

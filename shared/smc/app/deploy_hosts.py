@@ -44,6 +44,9 @@ def run(args) -> int:
         raise UsageError(f"--root {args.root}: expected an absolute path, e.g. /etc/smc")
     if args.days < 1:
         raise UsageError(f"--days {args.days}: expected at least 1")
+    if args.secure and (fleet := [h.name for h in hosts.hosts if h.fleet]):
+        raise UsageError(f"--secure: host {fleet[0]} is a fleet host (fleet = true), which "
+                         "the secure profile does not cover (a user per vehicle process)")
     out = _prepare(args.out, [*hosts.names, SECURE], args.force)
     try:
         profile = make_hosts_profile(hosts, out / SECURE, args.days) if args.secure else None

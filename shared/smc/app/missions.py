@@ -228,6 +228,10 @@ def run(args) -> int:
     sc = scenarios.load(args.scenario)
     if getattr(args, "cut", None) and not args.hosts:
         raise UsageError("--cut: needs --hosts (a datalink to cut)")
+    per_host = getattr(args, "per_host", 1)
+    if per_host > 1 and (args.secure or getattr(args, "hosts", False)):
+        raise UsageError(f"--per-host: not with {'--secure' if args.secure else '--hosts'} "
+                         "(a user, or a host, per vehicle there)")
     if getattr(args, "hosts", False):
         from smc.launch.netns import NetnsError, check_can
 
@@ -273,7 +277,7 @@ def run(args) -> int:
                               progress=progress, stop_event=stop, strategy=args.strategy,
                               secure=args.secure, warn=warn, autopilot=args.autopilot,
                               live=live, hosts=getattr(args, "hosts", False),
-                              cuts=getattr(args, "cut", ()))
+                              cuts=getattr(args, "cut", ()), per_host=per_host)
     except launcher.LaunchError as e:
         bar.close()
         print(f"smc: error: {e}", file=sys.stderr)
@@ -289,6 +293,8 @@ def run(args) -> int:
     phi_text = f"phi {phi[0]:.3g} -> {phi[-1]:.3g}" if len(phi) else "no metric"
     flown = min(duration, summary["flown"]) if interrupted else duration
     how = " through MAVLink autopilots" if args.autopilot == "mavlink" else ""
+    if per_host > 1:
+        how += f", {min(per_host, n)} per host process"
     print(f"{sc.name}: {n} vehicle(s) over Zenoh{how}, {flown:g} s of mission"
           f"{f' of {duration:g}, interrupted' if interrupted else ''} at x{args.speed:g} "
           f"in {wall:.1f} s wall; {phi_text}{_tracking_text(summary)}; "

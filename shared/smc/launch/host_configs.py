@@ -76,6 +76,9 @@ def host_configs(hosts: Hosts, profile: HostsProfile | None = None) -> dict[str,
     """Every host's configs, naming the profile's files where they are (to run them on
     this machine; write_host_configs gives each host its own copies)."""
     scheme = "tls" if profile else "tcp"
+    if profile and (fleet := [h.name for h in hosts.hosts if h.fleet]):
+        raise ValueError(f"fleet host {fleet[0]}: not in the secure profile (a user, its "
+                         "certificate and keys per vehicle process)")
     sc = _rates_scenario(hosts)
     configs = {}
     for h in hosts.hosts:
@@ -148,8 +151,9 @@ def services_text(hosts: Hosts, hc: HostConfig, root: Path) -> str:
     def config(user: str) -> Path:
         return root / (f"{user}.json5" if hc.secure else "client.json5")
 
-    units = ["smc-router"] + [f"smc-{r}@{i}" if roles.role(r).per_vehicle else f"smc-{r}"
-                              for r, i in hc.services]
+    hosted = hosts.hosted(hc.name)  # a fleet host's runs of ids: smc-vehicle-sim@0-3
+    units = ["smc-router"] + [f"smc-{r}@{roles.ids_text(ids)}" if roles.role(r).per_vehicle
+                              else f"smc-{r}" for r, ids in hosted]
     lines = [f"# host {hc.name} of mission {hosts.mission}: its router and its services.",
              f"# This folder goes to {root} on the host; /etc/smc/smc.env and the "
              "scenario as README says.",
@@ -160,10 +164,10 @@ def services_text(hosts: Hosts, hc: HostConfig, root: Path) -> str:
                      "profile: a drop-in)")
     lines += ["# or by hand, each in a shell of its own (after `. /etc/smc/smc.env`):",
               f"smc-router --config {root / 'router.json5'}"]
-    for role, ident in hc.services:
+    for role, ids in hosted:
         lines.append(f"smc service {role} --scenario $SMC_SCENARIO --zenoh "
-                     f"{config(roles.process_name(role, ident))} --mission {hosts.mission} "
-                     f"--id {ident} --state $SMC_STATE" + _role_args(role))
+                     f"{config(roles.host_name(role, ids))} --mission {hosts.mission} "
+                     f"--id {roles.ids_text(ids)} --state $SMC_STATE" + _role_args(role))
     if hc.station:
         lines.append(f"# the station, from here: smc start --scenario $SMC_SCENARIO --zenoh "
                      f"{config('station')} --mission {hosts.mission}")

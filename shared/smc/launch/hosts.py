@@ -18,6 +18,8 @@ whose vehicles' roles, and which routers it links to:
     address = "10.77.0.10"
     vehicles = [0]               # the per-vehicle roles of these ids
     connect = ["ground"]         # the routers it links to
+    fleet = false                # true: its vehicles' simulators in one process, their
+                                 # sensors in another (smc.launch.fleet)
 
 `load_hosts` reads and checks it (a HostsError naming the file and the field, one line),
 `Hosts.of_mission` builds the usual shape in code (a ground host, one host per vehicle),
@@ -60,6 +62,7 @@ class HostSpec(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     roles: list[str] = []
     vehicles: list[VehicleId] = []
     connect: list[str] = []  # host names; its router keeps a link to each it can reach
+    fleet: bool = False  # its vehicles of a fleet role in one process each run of ids
 
     def __post_init__(self) -> None:
         if not NAME.match(self.name):
@@ -144,6 +147,22 @@ class Hosts(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     def services(self, name: str) -> list[tuple[str, int]]:
         """(role, id) of the services (not the station) host `name` runs."""
         return [(r, i) for r, i in self.processes(name) if roles.role(r).module]
+
+    def hosted(self, name: str) -> list[tuple[str, tuple[int, ...]]]:
+        """(role, ids) of the service processes of host `name`: on a fleet host one
+        process of a fleet role per run of consecutive vehicle ids (a unit
+        smc-vehicle-sim@0-3), else one per id."""
+        out: list[tuple[str, tuple[int, ...]]] = []
+        group = self.host(name).fleet
+        for r, i in self.services(name):
+            if group and roles.role(r).fleet:
+                run = next((k for k, (q, ids) in enumerate(out)
+                            if q == r and ids[-1] == i - 1), None)
+                if run is not None:
+                    out[run] = (r, out[run][1] + (i,))
+                    continue
+            out.append((r, (i,)))
+        return out
 
     def neighbours(self, name: str) -> list[str]:
         """The hosts whose routers share a link with host `name`'s, either way."""

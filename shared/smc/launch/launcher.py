@@ -1,14 +1,16 @@
 """`smc run`: the whole mission as separate OS processes over Zenoh on this machine.
 
 A Zenoh router (a Python process in router mode on a free loopback port, multicast
-scouting off) and every service as its own client process; the launcher waits until every
-liveliness token is up, announces the mission start (the shared, sped-up clock), shows
-progress, stops everything cleanly at the end or on Ctrl-C, and fails naming the service
-if one dies. Logs go to DIR/logs; the record to DIR/mission.mcap, then the same files as
-`smc sim` (plus commands.csv and tracking.png) are exported from it. In a `ProcessMission`
-(checkpoints=True, the default) services checkpoint into DIR/state and `ProcessMission.restart`
-respawns a killed one, which rejoins the running mission and restores its checkpoint (a
-restarted recorder writes DIR/mission.1.mcap, ...); `run` (smc run) writes none.
+scouting off) and every service as its own client process (or, `per_host` K, each
+vehicle-sim and atr-sensor process a fleet host of K vehicles: smc.launch.fleet); the
+launcher waits until every liveliness token is up, announces the mission start (the
+shared, sped-up clock), shows progress, stops everything cleanly at the end or on Ctrl-C,
+and fails naming the service if one dies. Logs go to DIR/logs; the record to
+DIR/mission.mcap, then the same files as `smc sim` (plus commands.csv and tracking.png)
+are exported from it. In a `ProcessMission` (checkpoints=True, the default) services
+checkpoint into DIR/state and `ProcessMission.restart` respawns a killed one, which
+rejoins the running mission and restores its checkpoint (a restarted recorder writes
+DIR/mission.1.mcap, ...); `run` (smc run) writes none.
 """
 
 from __future__ import annotations
@@ -63,7 +65,12 @@ class ProcessMission:
                  speed: float = 1.0, duration: float | None = None, seed: int | None = None,
                  mission: str = "default", env: dict | None = None,
                  strategy: str | None = None, secure: bool = False, checkpoints: bool = True,
-                 autopilot: str = "sim", live: int | None = None):
+                 autopilot: str = "sim", live: int | None = None, per_host: int = 1):
+        if per_host < 1:
+            raise LaunchError(f"per_host {per_host}: expected at least 1 vehicle per process")
+        if per_host > 1 and secure:  # a user per process, one writer per key (security.py)
+            raise LaunchError("--per-host: not with --secure (the secure profile gives each "
+                              "process one vehicle's user and keys)")
         out.mkdir(parents=True, exist_ok=True)
         eff = scenarios.effective(sc, vehicles=vehicles, seed=seed, strategy=strategy)
         if autopilot == "mavlink":
@@ -73,7 +80,8 @@ class ProcessMission:
         self.scenario = eff
         self.launch = Launch(out, scenario_path, mission, eff.vehicles.count, speed,
                              duration if duration is not None else eff.mission.duration,
-                             checkpoints=checkpoints, autopilot=autopilot, live=live)
+                             checkpoints=checkpoints, autopilot=autopilot, live=live,
+                             per_host=per_host)
         roles.services(0, autopilot)  # a clear error for an unknown one
         # flown through MAVLink: one simulated PX4 per vehicle on a UDP port of its own,
         # sending to its bridge as PX4 sends to a companion computer
@@ -159,8 +167,8 @@ class ProcessMission:
                 "-m", "smc_services.mavlink_sim", "--id", str(i), "--scenario",
                 str(self.launch.scenario_path), "--mavlink", link, "--speed",
                 f"{self.launch.speed:g}"], role="mavlink-sim", ident=i)
-        for role, ident in self.launch.expected():
-            self.launch.spawn_service(role, ident)
+        for role, ids in self.launch.hosted():  # a fleet host for several ids
+            self.launch.spawn_service(role, ids)
 
     def wait_alive(self, want: set[str] | None = None, timeout: float = READY_TIMEOUT,
                    stop_event: threading.Event | None = None) -> bool:
@@ -208,17 +216,19 @@ class ProcessMission:
         except subprocess.TimeoutExpired:
             raise LaunchError(f"{name} is still running: kill it before restarting it") \
                 from None
-        token = None if old.role == "router" else self.keys.alive(old.role, old.ident)
-        if token is not None:  # the dead one's token gone first, so it is not mistaken
+        # a fleet host's: the token of every vehicle it runs
+        tokens = set() if old.role == "router" else {self.keys.alive(old.role, i)
+                                                     for i in old.ids}
+        if tokens:  # the dead one's tokens gone first, so they are not mistaken
             deadline = time.monotonic() + 5.0  # for the new one's (a kill: milliseconds)
-            while not self.station.missing({token}) and time.monotonic() < deadline:
+            while self.station.missing(tokens) != tokens and time.monotonic() < deadline:
                 time.sleep(0.01)
         t = self.mission_time()
         proc = self.launch.respawn(name)
-        if token is None:
+        if not tokens:
             wait_port(int(self.endpoint.rsplit(":", 1)[1]), proc)
         else:
-            self.wait_alive({token}, timeout=timeout)
+            self.wait_alive(tokens, timeout=timeout)
         return t
 
     def start_mission(self) -> None:
@@ -261,7 +271,7 @@ def run(sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None, speed
         progress=None, stop_event: threading.Event | None = None,
         strategy: str | None = None, secure: bool = False, warn=None,
         autopilot: str = "sim", live: int | None = None, hosts: bool = False,
-        cuts: tuple = ()) -> Launch:
+        cuts: tuple = (), per_host: int = 1) -> Launch:
     """Run a whole mission over Zenoh; returns when it is over (or stop_event is set).
 
     progress(t, status) is called as the mission goes, warn(warning) for each named
@@ -273,16 +283,20 @@ def run(sc: scenarios.Scenario, out: Path, *, vehicles: int | None = None, speed
     live: a viewer process serving the mission to Foxglove on that port (0: a free one).
     hosts: each host (the ground station, every vehicle) in a network namespace of its
     own, with its own router, linked as on a field (hosts_mission.py); `cuts`
-    (hosts_mission.Cut) take vehicles' datalinks down for a while.
+    (hosts_mission.Cut) take vehicles' datalinks down for a while. per_host K > 1: each
+    process of a fleet role (vehicle-sim, atr-sensor) hosts up to K vehicles, contiguous
+    ids (smc.launch.fleet): ceil(N/K) of each instead of N.
     No checkpoints: a dead service ends this run, so they would never be read, and each
     costs a file replace (~0.25 ms here, ten per mission second with 4 vehicles: at x50 the
     services fell behind). ProcessMission (tests) and deployments (deploy/smc.env) keep them.
     """
     stop_event = stop_event or threading.Event()
-    kind, more = ProcessMission, {}
+    kind, more = ProcessMission, {"per_host": per_host}
     if hosts:
         from smc.launch.hosts_mission import HostsMission
 
+        if per_host > 1:  # a host per vehicle, in a namespace of its own
+            raise LaunchError("--per-host: not with --hosts (each vehicle is a host there)")
         kind, more = HostsMission, {"cuts": tuple(cuts)}
     with kind(sc, out, vehicles=vehicles, speed=speed, duration=duration, seed=seed,
               mission=mission, strategy=strategy, secure=secure, checkpoints=False,

@@ -1,5 +1,6 @@
 """Run one service as its own process over Zenoh (`smc service NAME ...`), one mission
-after another.
+after another; with several ids (`--id 0-15`) a fleet host of those vehicles, each a
+MissionRun of its own on the process's one session and loop (smc.launch.fleet).
 
 Lifecycle, as Zenoh's examples: config from arguments, a session in a `with` block, then
 mission runs until SIGTERM/SIGINT, and an explicit close. A mission run (`MissionRun`) is a
@@ -49,7 +50,9 @@ from smc.runtime.service import Context, Service
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", required=True, help="scenario file or shipped name")
     p.add_argument("--zenoh", required=True, help="Zenoh config file (JSON5)")
-    p.add_argument("--id", type=int, default=0, help="vehicle id (vehicle-sim, atr-sensor)")
+    p.add_argument("--id", type=vehicle_ids, default=(0,), metavar="N|A-B|A,B,C",
+                   help="vehicle id (vehicle-sim, atr-sensor); several (0-15, 0,2,5): one "
+                   "process hosting each of those vehicles (a fleet host: smc.launch.fleet)")
     p.add_argument("--mission", default="default", help="mission name: the key namespace")
     p.add_argument("--log", help="recorder: MCAP log to write (each mission run, and a "
                    "restart, adds a segment)")
@@ -83,41 +86,25 @@ def main(service: type[Service], argv: list[str] | None = None) -> int:
 
 def run(service_class: type[Service], args) -> int:
     """Run one service over Zenoh, mission after mission, until SIGTERM/SIGINT; exit codes
-    0 (stopped), 2 (bad scenario, config or option), 3 (no Zenoh session)."""
+    0 (stopped), 2 (bad scenario, config or option), 3 (no Zenoh session). Several ids
+    (`--id 0-15`): a fleet host of those vehicles (smc.launch.fleet)."""
+    ids = args.id if isinstance(args.id, tuple) else (args.id,)
+    if len(ids) > 1:
+        from smc.launch import fleet
+
+        return fleet.run(service_class, args, ids)
+    args.id = ids[0]
     role = service_class.role
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format=f"%(asctime)s {role}[{args.id}] %(levelname)s %(message)s")
     log = logging.getLogger(f"smc.{role}.{args.id}")
-    if nice := roles.role(role).nice:
-        os.nice(nice)  # below the flight's services (roles.Role.nice)
-        log.info("CPU priority lowered by %d (nice), below the services that fly", nice)
-    try:
-        mission = Mission.from_scenario(scenarios.load(args.scenario))
-        keys = Keys(args.mission)
-        # a service may have Zenoh drop, in its Rust, what it cannot use (the viewer)
-        extra = getattr(service_class, "session_config", None)
-        cfg = zb.load_config(args.zenoh, extra(mission, keys) if extra else None)
-    except (scenarios.ScenarioError, ValueError, FileNotFoundError) as e:
-        log.error("%s", e)
-        return 2
-
+    ready = prepare(service_class, args, log)
+    if isinstance(ready, int):
+        return ready
+    mission, keys, cfg = ready
     stop = threading.Event()  # the process is to exit
     wake = threading.Event()  # the loop is to return: a stop, or the mission run is over
-
-    def on_signal(*_) -> None:
-        stop.set()
-        wake.set()
-        # A C-level watchdog: if the process has not exited in SHUTDOWN_TIMEOUT (a handler
-        # or the Zenoh session stuck, even holding the GIL), dump every thread's stack to
-        # the log and exit, rather than wait for the launcher's SIGKILL.
-        sys.stderr.write(f"stop requested; exiting within {SHUTDOWN_TIMEOUT:.0f} s\n")
-        faulthandler.dump_traceback_later(SHUTDOWN_TIMEOUT, exit=True)
-
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, on_signal)
-    # ...and one that needs no Python at all: if the main thread is stuck in a C call, the
-    # handler above cannot run; SIGUSR1 then dumps every thread's stack to the log.
-    faulthandler.register(signal.SIGUSR1, all_threads=True)
+    handle_signals(stop, wake)
     try:
         session = zb.open_session(cfg)
     except Exception as e:  # zenoh.ZError: endpoint down, bad credentials
@@ -133,19 +120,62 @@ def run(service_class: type[Service], args) -> int:
             except ValueError as e:
                 log.error("%s", e)
                 return 2
-            # Everything loaded so far (numpy, numba, scipy: ~10^5 objects) lives as long
-            # as the process: freeze it out of the cyclic GC, whose full passes over it
-            # stalled a service for ~100 ms once a mission (seen as 2 s of missing states
-            # at x20). Between missions the last run's garbage goes first.
-            gc.unfreeze()
-            gc.collect()
-            gc.freeze()
+            between_missions()
             loop.run(wake)
             wake.clear()
             mission_run.close(DRAIN_TIMEOUT, final=stop.is_set())
             last = mission_run.taken or last
     log.info("stopped")
     return 0
+
+
+def prepare(service_class: type[Service], args, log: logging.Logger):
+    """The process's CPU priority (roles.Role.nice), mission, keys and Zenoh config; or
+    the exit code 2, said in the log, if the scenario, config or an option is bad."""
+    role = service_class.role
+    if nice := roles.role(role).nice:
+        os.nice(nice)  # below the flight's services (roles.Role.nice)
+        log.info("CPU priority lowered by %d (nice), below the services that fly", nice)
+    try:
+        mission = Mission.from_scenario(scenarios.load(args.scenario))
+        keys = Keys(args.mission)
+        # a service may have Zenoh drop, in its Rust, what it cannot use (the viewer)
+        extra = getattr(service_class, "session_config", None)
+        cfg = zb.load_config(args.zenoh, extra(mission, keys) if extra else None)
+    except (scenarios.ScenarioError, ValueError, FileNotFoundError) as e:
+        log.error("%s", e)
+        return 2
+    return mission, keys, cfg
+
+
+def between_missions() -> None:
+    """Everything loaded so far (numpy, numba, scipy: ~10^5 objects) lives as long as the
+    process: freeze it out of the cyclic GC, whose full passes over it stalled a service
+    for ~100 ms once a mission (seen as 2 s of missing states at x20). Between missions
+    the last run's garbage goes first."""
+    gc.unfreeze()
+    gc.collect()
+    gc.freeze()
+
+
+def handle_signals(stop: threading.Event, wake: threading.Event) -> None:
+    """SIGTERM and SIGINT set `stop` and `wake` (the loop returns, the process exits);
+    SIGUSR1 dumps every thread's stack to the log."""
+
+    def on_signal(*_) -> None:
+        stop.set()
+        wake.set()
+        # A C-level watchdog: if the process has not exited in SHUTDOWN_TIMEOUT (a handler
+        # or the Zenoh session stuck, even holding the GIL), dump every thread's stack to
+        # the log and exit, rather than wait for the launcher's SIGKILL.
+        sys.stderr.write(f"stop requested; exiting within {SHUTDOWN_TIMEOUT:.0f} s\n")
+        faulthandler.dump_traceback_later(SHUTDOWN_TIMEOUT, exit=True)
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, on_signal)
+    # ...and one that needs no Python at all: if the main thread is stuck in a C call, the
+    # handler above cannot run; SIGUSR1 then dumps every thread's stack to the log.
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
 
 
 class MissionRun:
@@ -310,6 +340,14 @@ def _options(args, first_run: bool) -> dict:
         if getattr(args, name, None) is not None:
             options[name] = getattr(args, name)
     return options
+
+
+def vehicle_ids(text: str) -> tuple[int, ...]:
+    """--id: N, A-B or A,B,C (roles.parse_ids); argparse's one-line error otherwise."""
+    try:
+        return roles.parse_ids(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def tcp_port(text: str) -> int:

@@ -1,7 +1,8 @@
 """The processes of a mission on this machine: each started with its output in
 DIR/logs/NAME.log (the folder 0700, the log 0600), watched, respawned after a kill, and
 stopped in order (vehicles, then coordinator and fusion, the recorders last, the routers
-after them); free ports and waiting for the router's."""
+after them); free ports and waiting for the router's. With `per_host` K > 1 each process of
+a fleet role hosts up to K vehicles (vehicle-sim-0-3: smc.launch.fleet)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from smc.runtime import roles
-from smc.runtime.roles import process_name
 
 STOP_TIMEOUT = 10.0  # s for a service to exit after SIGTERM before SIGKILL
 
@@ -26,14 +26,20 @@ class LaunchError(RuntimeError):
 
 @dataclass
 class Proc:
-    name: str  # e.g. "vehicle-sim-1"
+    name: str  # e.g. "vehicle-sim-1"; a fleet host "vehicle-sim-0-3"
     role: str
-    ident: int
+    ident: int  # its (first) vehicle id
     popen: subprocess.Popen
     log: Path
     expected_exit: bool = False
     argv: list[str] = field(default_factory=list)  # what it was started with (a restart too)
     restarts: int = 0
+    hosted: tuple[int, ...] = ()  # a fleet host's vehicle ids (smc.launch.fleet)
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        """The vehicle ids it runs: a fleet host's several, or its one."""
+        return self.hosted or (self.ident,)
 
 
 @dataclass
@@ -57,6 +63,7 @@ class Launch:
     live: int | None = None  # the viewer's Foxglove port (0: a free one); None: no viewer
     # process name -> the argv prefix it runs under (its host's namespace: netns.py)
     prefix: dict[str, list[str]] = field(default_factory=dict)
+    per_host: int = 1  # vehicles per process of a fleet role (smc run --per-host)
 
     @property
     def optional(self) -> tuple[str, ...]:
@@ -77,11 +84,16 @@ class Launch:
         return self.out / "state"
 
     def expected(self) -> list[tuple[str, int]]:
+        """(role, id) of every service instance: each holds a liveliness token."""
         return roles.services(self.n_vehicles, self.autopilot, self.optional)
+
+    def hosted(self) -> list[tuple[str, tuple[int, ...]]]:
+        """(role, ids) of every service process: a fleet host runs several ids."""
+        return roles.hosted(self.n_vehicles, self.autopilot, self.optional, self.per_host)
 
     # -- processes ---------------------------------------------------------------------------
     def spawn(self, name: str, argv: list[str], role: str = "", ident: int = 0,
-              restarts: int = 0) -> Proc:
+              restarts: int = 0, hosted: tuple[int, ...] = ()) -> Proc:
         """Start a process, its output into logs/NAME.log (the folder 0700, the log 0600:
         a log names keys, hosts and the mission)."""
         self.log_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
@@ -98,27 +110,31 @@ class Launch:
                                      stdin=subprocess.DEVNULL, env=self.env,
                                      start_new_session=True)  # Ctrl-C reaches us only
         proc = self.procs[name] = Proc(name, role or name, ident, popen, log, argv=list(argv),
-                                       restarts=restarts)
+                                       restarts=restarts, hosted=hosted)
         return proc
 
-    def spawn_service(self, role: str, ident: int, *, name: str | None = None,
-                      log: Path | None = None, more: tuple[str, ...] = ()) -> Proc:
-        """Start a service of the mission; `name` (its process name, by default the role's),
-        `log` (a recorder's, by default DIR/mission.mcap) and `more` options for a process
-        beyond the roles' table (a vehicle host's own recorder: hosts_mission.py)."""
-        name = name or process_name(role, ident)
+    def spawn_service(self, role: str, ident: int | tuple[int, ...], *,
+                      name: str | None = None, log: Path | None = None,
+                      more: tuple[str, ...] = ()) -> Proc:
+        """Start a service of the mission (several ids: a fleet host of them); `name` (its
+        process name, by default the role's), `log` (a recorder's, by default
+        DIR/mission.mcap) and `more` options for a process beyond the roles' table (a
+        vehicle host's own recorder: hosts_mission.py)."""
+        ids = ident if isinstance(ident, tuple) else (ident,)
+        name = name or roles.host_name(role, ids)
         argv = ["-m", roles.role(role).module, "--scenario", str(self.scenario_path),
-                "--zenoh", str(self.client_config_for(name)), "--id", str(ident),
+                "--zenoh", str(self.client_config_for(name)), "--id", roles.ids_text(ids),
                 "--mission", self.mission]
         if self.checkpoints:
             argv += ["--state", str(self.state_dir)]
         if role == "autopilot-bridge":
-            argv += ["--mavlink", self.mavlink[ident]]
+            argv += ["--mavlink", self.mavlink[ids[0]]]
         if role == "recorder":  # a restart (respawn) adds a segment to this log
             argv += ["--log", str(log or self.mcap)]
         if role == "viewer":
             argv += ["--port", str(self.live)]
-        return self.spawn(name, [*argv, *more], role, ident)
+        return self.spawn(name, [*argv, *more], role, ids[0],
+                          hosted=ids if len(ids) > 1 else ())
 
     def respawn(self, name: str) -> Proc:
         """Start a process that has exited (killed, crashed) again, with the same role, id,
@@ -129,7 +145,8 @@ class Launch:
         if old.popen.poll() is None:
             raise LaunchError(f"{name} is still running (pid {old.popen.pid}): kill or stop "
                               "it before restarting it")
-        return self.spawn(name, old.argv, old.role, old.ident, restarts=old.restarts + 1)
+        return self.spawn(name, old.argv, old.role, old.ident, restarts=old.restarts + 1,
+                          hosted=old.hosted)
 
     def client_config_for(self, name: str) -> Path:
         """The Zenoh config a process opens its session with: in a secure mission its own

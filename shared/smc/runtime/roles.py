@@ -4,6 +4,12 @@ names, the module each runs, and the keys each may publish on.
 The launcher (what to start and stop), the secure profile (a user and an access-control
 rule per process), the in-process simulation (what to build, in this order) and the
 command line (`smc service NAME`) all read this table; nothing else lists roles.
+
+A fleet role's process may host several vehicles (`smc service vehicle-sim --id 0-15`, a
+fleet host: smc.launch.fleet), as a SIL rig runs many vehicles per machine; each vehicle
+keeps its own keys, liveliness token and Health, so on the bus it is as its own process.
+`parse_ids` reads such an `--id`, `hosted` lists a mission's processes when each fleet
+process hosts up to K vehicles (`smc run --per-host K`), `host_name` names one.
 """
 
 from __future__ import annotations
@@ -30,6 +36,8 @@ class Role:
     # of those, the keys it publishes with history (Bus.declare_publisher: Zenoh's advanced
     # publisher, whose cache a subscriber recovers from after a partition)
     kept: Callable[[Keys, int], list[str]] | None = None
+    # one process may host several vehicles of this role (a fleet host, `--id 0-15`)
+    fleet: bool = False
 
 
 AUTOPILOTS = ("sim", "mavlink")  # how a mission's vehicles are flown
@@ -45,18 +53,22 @@ ROLES: tuple[Role, ...] = (
     Role("coordinator", False, "smc_services.coordinator",
          lambda k, i: [k.command(), k.status(), k.health("coordinator", i)]),
     Role("vehicle-sim", True, "smc_services.vehicle_sim",
-         lambda k, i: [k.state(i), k.truth(i), k.health("vehicle-sim", i)], "sim"),
+         lambda k, i: [k.state(i), k.truth(i), k.health("vehicle-sim", i)], "sim",
+         fleet=True),
     Role("autopilot-bridge", True, "smc_services.autopilot_bridge",
          lambda k, i: [k.state(i), k.autopilot(i), k.health("autopilot-bridge", i)],
          "mavlink"),
     Role("atr-sensor", True, "smc_services.atr_sensor",
-         lambda k, i: [k.look(i), k.health("atr-sensor", i)], kept=lambda k, i: [k.look(i)]),
+         lambda k, i: [k.look(i), k.health("atr-sensor", i)], kept=lambda k, i: [k.look(i)],
+         fleet=True),
     Role("viewer", False, "smc_services.viewer", lambda k, i: [k.health("viewer", i)],
          optional=True, nice=10),
 )
 BY_NAME: dict[str, Role] = {r.name: r for r in ROLES}
 SERVICES: tuple[str, ...] = tuple(r.name for r in ROLES if r.module is not None)
 OPTIONAL: tuple[str, ...] = tuple(r.name for r in ROLES if r.optional)
+FLEET: tuple[str, ...] = tuple(r.name for r in ROLES if r.fleet)
+MAX_HOSTED = 1024  # vehicles one process may host
 
 
 def role(name: str) -> Role:
@@ -105,3 +117,57 @@ def flies(name: str) -> bool:
 def flier(autopilot: str = "sim") -> str:
     """The role that flies each vehicle of a mission flown by `autopilot`."""
     return next(r.name for r in ROLES if r.autopilot == autopilot)
+
+
+def hosted(n_vehicles: int, autopilot: str = "sim", optional: tuple[str, ...] = (),
+           per_host: int = 1) -> list[tuple[str, tuple[int, ...]]]:
+    """(role, vehicle ids) of every service process of a mission when each process of a
+    fleet role hosts up to `per_host` vehicles, contiguous ids (0-3, 4-7, ...); the other
+    roles as `services` gives them, one id each. per_host 1: `services` itself."""
+    if per_host < 1:
+        raise ValueError(f"per_host {per_host}: expected at least 1")
+    out: list[tuple[str, tuple[int, ...]]] = []
+    for name, ident in services(n_vehicles, autopilot, optional):
+        if not (role(name).fleet and per_host > 1):
+            out.append((name, (ident,)))
+        elif ident % per_host == 0:  # the first of its group
+            out.append((name, tuple(range(ident, min(ident + per_host, n_vehicles)))))
+    return out
+
+
+def host_name(name: str, ids: tuple[int, ...]) -> str:
+    """A process's name when it hosts `ids`: process_name for one, "vehicle-sim-0-15" (its
+    ids as --id takes them, `ids_text`) for several."""
+    return process_name(name, ids[0]) if len(ids) == 1 else f"{name}-{ids_text(ids)}"
+
+
+def ids_text(ids: tuple[int, ...]) -> str:
+    """Vehicle ids as --id takes them, runs of consecutive ones as ranges: "0-3,7"."""
+    runs: list[list[int]] = []
+    for i in sorted(ids):
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    return ",".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
+
+
+def parse_ids(text: str) -> tuple[int, ...]:
+    """The vehicle ids of an --id: N, A-B (A to B, both in) or A,B,C (each N or A-B),
+    ascending; a ValueError saying what is wrong otherwise."""
+    ids: list[int] = []
+    for part in text.split(","):
+        a, dash, b = part.strip().partition("-")
+        if not (a.isdigit() and (b.isdigit() or not dash)):
+            raise ValueError(f"expected vehicle ids as N, A-B or A,B,C (whole numbers from "
+                             f"0), got {text!r}" + (f" ({part!r})" if part != text else ""))
+        first, last = int(a), int(b) if dash else int(a)
+        if last < first:
+            raise ValueError(f"{text!r}: the range {part.strip()} ends before it begins")
+        if last - first + len(ids) >= MAX_HOSTED:
+            raise ValueError(f"{text!r}: more than {MAX_HOSTED} vehicles for one process")
+        ids += range(first, last + 1)
+    twice = sorted({i for i in ids if ids.count(i) > 1})
+    if twice:
+        raise ValueError(f"{text!r}: vehicle {', '.join(map(str, twice))} given twice")
+    return tuple(sorted(ids))
