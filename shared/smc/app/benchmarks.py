@@ -318,6 +318,9 @@ def main(argv: list[str] | None = None) -> int:
               f"states per vehicle {r['states']}/{r['states_expected']}, tracking p99 "
               f"{r['tracking_p99']:.2f}: {'kept up' if kept else 'fell behind'}; "
               f"goal 50x: {'met' if kept and speed >= 50 else 'not met'}")
+    from smc.app.scale_bench import report as one_process_fleets
+
+    one_process_fleets()  # 100 and 1,000 vehicles in one process (smc.app.scale_bench)
     from smc.app.fleet_bench import report as fleet_hosts
 
     fleet_hosts()  # --per-host against a process per vehicle (smc.app.fleet_bench)

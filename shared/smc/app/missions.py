@@ -92,11 +92,12 @@ def _sim_services(mission, out: Path, bar, live: int | None, speed: float | None
     """The services in one process; `live`: with a viewer on that port, paced to `speed`
     (default real time) for it to be watched. `timings` gets the seconds of each phase."""
     from smc.app.export import write_outputs
-    from smc.app.simulated import build
+    from smc.app.simulated import build, freeze_gc
 
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(name)s %(levelname)s %(message)s")
     sm = build(mission, viewer=None if live is None else {"port": live})
+    freeze_gc()
     if live is not None:
         _say_live(live)
         sm.sim.pace(speed or 1.0)

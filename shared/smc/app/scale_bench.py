@@ -14,12 +14,13 @@ BEFORE = {"vehicles": 100, "rtf": 12.0, "mb": 570}
 _PROBE = """
 import json, resource, sys, time
 from smc import scenario
-from smc.app.simulated import build
+from smc.app.simulated import build, freeze_gc
 from smc.mission import Mission
 n, duration = int(sys.argv[1]), float(sys.argv[2])
 m = Mission.from_scenario(scenario.load("bimodal"), vehicles=n, duration=duration)
 t0 = time.perf_counter()
 sm = build(m)
+freeze_gc()  # as smc sim does
 t1 = time.perf_counter()
 sm.run_until(duration)
 t2 = time.perf_counter()

@@ -17,6 +17,7 @@ one survives its node's kill; they go through the same encoding and checks as th
 
 from __future__ import annotations
 
+import gc
 import logging
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -132,6 +133,17 @@ class SimulatedMission:
         for node in self.nodes.values():
             node.service.stop()
             node.clock.close()
+
+
+def freeze_gc() -> None:
+    """Everything the process has built so far (the imports, the services of a mission
+    just built) lives as long as the run: move it out of the cyclic GC's passes
+    (gc.freeze), which walked it again and again and cost a quarter of a 1,000-vehicle
+    run's time (as smc.launch.node does for a service between missions). For a process
+    that runs one simulation (`smc sim`); one that builds many would keep their garbage.
+    """
+    gc.collect()
+    gc.freeze()
 
 
 def build(mission: Mission, mission_name: str = "sim", faults: Iterable[Fault] = (),
