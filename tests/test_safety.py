@@ -229,8 +229,8 @@ TIGHT = dict(tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)  # Clarabel's
 
 
 def test_the_qp_answer_is_the_optimum_an_independent_solver_finds():
-    """The filter's QP (DAQP: every row with INTERIOR of room, else as well as the backup
-    meets it, else slack) against the same problems written in cvxpy and solved by
+    """The filter's QP (DAQP: every row with at least INTERIOR of room, else no more than
+    the backup gives, else slack) against the same problems written in cvxpy and solved by
     Clarabel (an interior-point solver): on random crowded states, safe and not, the same
     input where the rows can be met, and no more violation nor cost where they cannot."""
     cp = pytest.importorskip("cvxpy")
@@ -260,7 +260,7 @@ def test_the_qp_answer_is_the_optimum_an_independent_solver_finds():
             if hard >= 40:
                 continue
             # first every row with INTERIOR of room; where no input gives it, as the backup
-            for rows in (INTERIOR - room, need):
+            for rows in (np.maximum(INTERIOR, need + room) - room, need):
                 prob = cp.Problem(cp.Minimize(cost), cons + [C @ x >= rows])
                 prob.solve(solver="CLARABEL", **TIGHT)
                 if prob.status == "optimal":
@@ -270,7 +270,7 @@ def test_the_qp_answer_is_the_optimum_an_independent_solver_finds():
             assert np.sum((w * (u.ravel() - u_nom.ravel())) ** 2) <= cost.value + 1e-9
             assert u.ravel() == pytest.approx(ref + x.value, abs=1e-4)  # the one optimum
             hard += 1
-            inner += rows[0] == INTERIOR - room[0]
+            inner += rows is not need
         else:
             if soft >= 10:
                 continue

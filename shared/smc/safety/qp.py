@@ -2,9 +2,10 @@
 every barrier row, solved with DAQP (a dual active-set solver for small dense QPs).
 
 It is solved for the change from a reference input (the backup), whose rows are well
-scaled, in up to three tries: every row with INTERIOR of room (an input strictly inside
-the set, where one exists); else every row at least as well met as the backup meets it
-(inside the safe set the backup meets every row, so this always has an answer there);
+scaled, in up to three tries: every row with what the second asks and at least INTERIOR
+of room (an input strictly inside the set, where one exists); else every row with
+HOLD_MARGIN of room but never more than the backup gives (inside the safe set the backup
+meets every row, so this always has an answer there);
 only a state already outside the set (a gust, a late report, a launch too close) gets the
 soft QP, every row softened by a heavily weighted slack, so that it still gets the best
 input, not none.
@@ -33,10 +34,10 @@ SLACK_CURVATURE = 1e-3  # a slack's quadratic cost, which DAQP needs (H positive
 HOLD_MARGIN = 0.2  # the QP asks this much more of each row (length/s), so its input stays
 #                    safe for the next steps as the geometry moves; never more than h' >= 0
 #                    near a barrier's edge, which the backup gives
-INTERIOR = 0.05  # first asked of every row (length/s): an input strictly inside the set
-#                  where there is one, so that tracking error does not put the next plan's
-#                  start outside it (an exact answer on the edge, h' = 0, left no room:
-#                  docs/results.md)
+INTERIOR = 0.05  # first asked of every row at least (length/s): an input strictly inside
+#                  the set where there is one, so that tracking error does not put the
+#                  next plan's start outside it (an exact answer on the edge, h' = 0, left
+#                  no room: docs/results.md)
 OPTIMAL, INFEASIBLE = 1, -1  # DAQP's exit flags
 
 
@@ -100,9 +101,9 @@ class BarrierQP:
                 raise ValueError("a barrier row, bound or command is not finite")
             t0 = time.perf_counter()
             x, flag = None, INFEASIBLE
-            if u_backup is not None:  # first: INTERIOR of room on every row, if any input
-                inner = lower.copy()  # gives it (C delta >= INTERIOR - room)
-                inner[2 * N:] = INTERIOR - room
+            if u_backup is not None:  # first: at least INTERIOR of room on every row, if
+                inner = lower.copy()  # any input gives it (never less than asked below)
+                inner[2 * N:] = np.maximum(INTERIOR, extra) - room
                 x, _, flag, _ = daqp.solve(H, f, C, upper, inner)
             if flag != OPTIMAL:  # C delta >= extra - room, which the backup (delta = 0) meets
                 x, _, flag, _ = daqp.solve(H, f, C, upper, lower)
