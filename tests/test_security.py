@@ -194,6 +194,28 @@ def test_only_the_station_answers_for_the_start_and_no_one_fakes_a_token(router)
 
 
 @pytest.mark.zenoh
+def test_a_sensor_answers_from_its_looks_cache_and_only_for_its_own_looks(router):
+    """A recovering subscriber asks the look publisher's cache (Zenoh's advanced pub/sub),
+    which answers with replies on the look key itself: atr-sensor-0's answer on its own
+    look key reaches fusion; atr-sensor-1's answer on vehicle 0's look key does not."""
+    profile, endpoint = router
+    keys = Keys(MISSION)
+    with ExitStack() as stack:
+        s = {u: stack.enter_context(client(profile, endpoint, u))
+             for u in ("fusion", "atr-sensor-0", "atr-sensor-1")}
+        for user in ("atr-sensor-0", "atr-sensor-1"):  # both answer; only sensor 0 may
+            q = s[user].declare_queryable(keys.look(0), lambda query, user=user: query.reply(
+                keys.look(0), user.encode()))
+            stack.callback(q.undeclare)
+        time.sleep(0.3)
+        opts = {"target": zenoh.QueryTarget.ALL, "consolidation": zenoh.ConsolidationMode.NONE,
+                "timeout": 1.0}
+        replies = [r.ok.payload.to_bytes() for r in s["fusion"].get(keys.look(0), **opts)
+                   if r.ok is not None]
+        assert replies == [b"atr-sensor-0"]
+
+
+@pytest.mark.zenoh
 def test_the_router_logs_and_counts_what_it_denies(tmp_path):
     """Denied puts (plain and by a declared publisher), a session whose password and
     certificate are two services', a client without a certificate and one with a wrong

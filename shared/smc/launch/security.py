@@ -69,10 +69,11 @@ def writes(keys: Keys, role: str, ident: int = 0) -> dict[str, list[str]]:
         return {"put": put, "reply": [keys.start()]}
     # a key kept with history (roles.Role.kept, Bus.declare_publisher): Zenoh's advanced
     # publisher puts heartbeats, declares a token and answers from its cache under
-    # KEY/@adv/...
+    # KEY/@adv/...; the cached samples it answers with are replies on KEY itself
     kept = roles.role(role).kept
-    adv = [f"{k}/@adv/**" for k in (kept(keys, ident) if kept else [])]
-    return {k: v for k, v in {"put": put + adv, "reply": adv,
+    held = kept(keys, ident) if kept else []
+    adv = [f"{k}/@adv/**" for k in held]
+    return {k: v for k, v in {"put": put + adv, "reply": held + adv,
                               "liveliness_token": [keys.alive(role, ident), *adv]}.items()
             if v}
 
