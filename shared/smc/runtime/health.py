@@ -46,8 +46,9 @@ class Rejections:
 
 
 class HealthReporter:
-    """Publishes a service's Health when its counts changed since the last report and
-    HEALTH_PERIOD has passed; services call it from a timer they already have."""
+    """Publishes a service's Health when its counts (turned away, or superseded in an
+    inbox) changed since the last report and HEALTH_PERIOD has passed; services call it
+    from a timer they already have."""
 
     def __init__(self, ctx, role: str) -> None:
         self.ctx, self.role = ctx, role
@@ -67,13 +68,16 @@ class HealthReporter:
                 or getattr(bus, "overflow", None)):
             return  # the common case, called every tick: nothing was ever turned away
         counts = self.counts()
+        superseded = dict(getattr(self.ctx.bus, "superseded", {}))
+        # a change of either is news: a forged command a real one replaced in its inbox
+        # is superseded, with nothing turned away after it
+        state = (tuple(counts.items()), tuple(sorted(superseded.items())))
         now = self.ctx.clock.now()
-        if not counts or tuple(counts.items()) == self._last:
+        if not counts or state == self._last:
             return
         if self._last_t is not None and now - self._last_t < HEALTH_PERIOD:
             return
-        self._last, self._last_t = tuple(counts.items()), now
+        self._last, self._last_t = state, now
         self.ctx.bus.publish(self.ctx.keys.health(self.role, self.ctx.ident), Health(
             role=self.role, ident=self.ctx.ident, t=now, rejected=counts,
-            keys=self.ctx.rejections.by_key(),
-            superseded=dict(getattr(self.ctx.bus, "superseded", {}))))
+            keys=self.ctx.rejections.by_key(), superseded=superseded))
