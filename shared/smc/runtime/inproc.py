@@ -36,7 +36,6 @@ class Simulation:
         self._now: deque = deque()  # events due at the current time, in the order scheduled
         self._seq = itertools.count()
         self._sub_seq = itertools.count()
-        self._subs: list[tuple[str, type, Handler, InProcBus]] = []
         # the subscriptions by key expression, those without wildcards apart, so that the
         # routes of a new key are found without matching it against every subscription
         # (a fleet has thousands); each in subscription order, the order of delivery
@@ -142,7 +141,6 @@ class Simulation:
         return [entry for _, entry in found]
 
     def _subscribe(self, entry) -> None:
-        self._subs.append(entry)
         keyexpr = entry[0]
         index = self._wild if "*" in keyexpr else self._exact
         index.setdefault(keyexpr, []).append((next(self._sub_seq), entry))
@@ -164,7 +162,6 @@ class Simulation:
             handler(key, alive)
 
     def _close(self, bus: InProcBus) -> None:
-        self._subs = [s for s in self._subs if s[3] is not bus]
         for index in (self._exact, self._wild):
             for keyexpr in list(index):
                 index[keyexpr] = [e for e in index[keyexpr] if e[1][3] is not bus]
