@@ -1,6 +1,7 @@
 """Data association and track management (issue 16): GNN against greedy matching, two
-targets closer than the ATR's noise kept apart, a target's two tracks merged with their
-evidence combined, and the footprint posterior against a brute-force oracle."""
+targets closer than the ATR's noise kept apart (by the looks that see both, and by their
+classes), a target's two tracks merged with their evidence combined, a track between two
+targets retracted, and the footprint posterior against a brute-force oracle."""
 
 import math
 
@@ -8,9 +9,10 @@ import numpy as np
 import pytest
 
 from smc import scenario, sprt
-from smc.association import assign
-from smc.belief import CONFIRMED, TENTATIVE, Track
+from smc.association import assign, class_cost
+from smc.belief import weights
 from smc.footprints import posterior_moments
+from smc.track import CONFIRMED, REJECTED, TENTATIVE, Track
 from smc_services.fusion import tracker_for
 
 Q = 625.0 * np.eye(2)  # the paper's 25 ft ATR noise
@@ -175,3 +177,94 @@ def test_footprint_posterior_against_brute_force():
     np.testing.assert_allclose(np.diag(cov), var, rtol=0.15)
     # the footprints pull the estimate in from the ATR positions, not to their centres
     assert 95.0 < mean[0] < 125.0
+
+
+def test_class_cost_is_the_reports_likelihood_against_even_odds():
+    cost = class_cost(np.array([True, False]), np.array([0.5, 0.99, 0.01]), 0.8)
+    np.testing.assert_allclose(cost[:, 0], 0.0, atol=1e-12)  # an undecided track: nothing
+    like = 0.99 * 0.8 + 0.01 * 0.2  # "adversarial" from a track 0.99 adversarial
+    assert cost[0, 1] == pytest.approx(-2 * math.log(2 * like)) and cost[0, 1] < 0
+    assert cost[1, 1] == pytest.approx(-2 * math.log(2 * (1 - like))) and cost[1, 1] > 0
+    np.testing.assert_allclose(cost[0, 1:], cost[1, 2::-1][:2])  # symmetric in the class
+    # the report decides between two tracks at the same distance
+    xs, Ps = np.array([[0.0, 0.0], [0.0, 0.0]]), np.array([np.eye(2), np.eye(2)])
+    zs = np.array([[1.0, 0.0]])
+    for adv, track in ((True, 0), (False, 1)):
+        extra = class_cost(np.array([adv]), np.array([0.99, 0.01]), 0.8)
+        assert assign(zs, xs, Ps, Q, 9.21, extra) == {0: track}
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_two_targets_of_two_classes_closer_than_the_noise_keep_their_classes(seed):
+    """Targets 6 ft apart under 25 ft of noise, one adversarial: where they lie cannot
+    sort their detections, what the ATR says they are (right 4 times in 5) can. Two
+    confirmed tracks, each decided its own target's class."""
+    tr = tracker_for(scenario.load("search"))
+    rng = np.random.default_rng(100 + seed)
+    targets = [((100.0, 100.0), True), ((106.0, 100.0), False)]
+    for _ in range(60):
+        c = np.array([103.0, 100.0]) + rng.uniform(-10, 10, 2)
+        dets = [(*(np.array(x) + rng.normal(0, 25.0, 2)), adv if rng.random() < 0.8
+                 else not adv) for x, adv in targets if rng.random() < 0.7]
+        rng.shuffle(dets)
+        tr.process_look(float(c[0]), float(c[1]), 25.0, dets)
+    confirmed = [t for t in tr.tracks if t.status == CONFIRMED]
+    assert len(confirmed) == 2, [(t.ident, t.status, t.x, t.p_adversarial) for t in tr.tracks]
+    assert sorted(t.p_adversarial >= 0.95 for t in confirmed) == [False, True]
+    assert all(t.p_adversarial >= 0.95 or t.p_adversarial <= 0.05 for t in confirmed)
+
+
+def confirmed_track(tr, ident, zs, footprint):
+    """A confirmed track that took detections zs, each from `footprint` (c_x, c_y, R)
+    of a look of its own."""
+    t = Track.start(ident, zs[0], tr.cfg.R)
+    for z in zs[1:]:
+        t.update_position(z)
+    t.seen = [(*z, *footprint(k)) for k, z in enumerate(zs)]
+    t.status = CONFIRMED
+    t.locate(tr.cfg.R, tr._q(t))
+    return t
+
+
+def test_a_track_between_two_targets_is_retracted_a_third_target_is_not():
+    """Targets 56 ft apart, each with its own confirmed track of 30 detections; a third
+    track took 8 detections of each (early, while its gate reached both), and lies
+    between them. The two tracks explain its detections better than it does: it is
+    retracted. A real third target midway, with its own 16 detections, is kept."""
+    rng = np.random.default_rng(3)
+    left, right, mid = np.array([100.0, 100.0]), np.array([156.0, 100.0]), \
+        np.array([128.0, 100.0])
+
+    def near(x, n):
+        return [x + rng.normal(0, 25.0, 2) for _ in range(n)]
+
+    def around(x):
+        return lambda k: (*(x + rng.uniform(-12, 12, 2)), 25.0)
+
+    for third, zs, at in (("phantom", near(left, 8) + near(right, 8), mid),
+                          ("target", near(mid, 16), mid)):
+        tr = tracker_for(scenario.load("search"))
+        a = confirmed_track(tr, 0, near(left, 30), around(left))
+        b = confirmed_track(tr, 1, near(right, 30), around(right))
+        c = confirmed_track(tr, 2, zs, around(at))
+        tr.tracks, tr._next = [a, b, c], 3
+        tr._retract_phantoms()
+        assert (a.status, b.status) == (CONFIRMED, CONFIRMED), third
+        assert c.status == (REJECTED if third == "phantom" else CONFIRMED), third
+        assert tr.phantoms == (third == "phantom")
+
+
+def test_tracks_that_may_be_one_target_keep_a_weight_until_the_looks_decide():
+    """Two resolved tracks (located, classified, confirmed) that are one point and whose
+    shared looks have not said two keep weights (the vehicles come back); decided, none."""
+    tr, (a, b) = two_tracks_of_one_target()
+    th = tr.cfg.thresholds
+    for t in (a, b):
+        t.kf.P, t.located, t.p_adversarial, t.llr = 10.0 * np.eye(2), None, 0.999, 20.0
+        t.status = CONFIRMED
+    assert weights([a, b], th).tolist() == [0.0, 0.0]
+    open_ = {a.ident: -2.0, b.ident: -2.0}  # two targets 7.4 times as likely as one
+    w = weights([a, b], th, open_, tr.cfg.ln_a)
+    assert w.tolist() == pytest.approx([0.5, 0.5])
+    decided = {a.ident: -tr.cfg.ln_a - 1, b.ident: -tr.cfg.ln_a - 1}
+    assert weights([a, b], th, decided, tr.cfg.ln_a).tolist() == [0.0, 0.0]

@@ -57,6 +57,23 @@ def test_a_class_decided_the_wrong_way_is_no_find():
     assert (right.wrong_class, right.found, right.time_all_confirmed) == (0, 1, 5.0)
 
 
+def test_two_targets_closer_than_the_noise_are_both_found_by_tracks_of_their_classes():
+    """Targets 6 ft apart, an adversarial one and another; each track decided its own
+    target's class but lies nearer the other target (the ATR's noise is 25 ft): the
+    assignment takes the right classes before the least distance, so both are found."""
+    truth = [Target(0.0, 0.0, True), Target(6.0, 0.0, False)]
+    adv, other = belief(1, 5.0, 0.0, p=0.99), belief(2, 1.0, 0.0, p=0.01)
+    a = assess([adv, other], truth, R)
+    assert a.assigned == {1: 0, 2: 1} and a.found == {0, 1}
+    assert not a.wrong_class and not a.false
+    # by distance alone (no class decided), the nearer pairs: 1 -> 1, 2 -> 0
+    undecided = assess([belief(1, 5.0, 0.0), belief(2, 1.0, 0.0)], truth, R)
+    assert undecided.assigned == {1: 1, 2: 0}
+    # a pair within R is still taken before a right class: one track, the wrong class
+    lone = assess([belief(1, 1.0, 0.0, p=0.01)], truth, R)
+    assert lone.assigned == {1: 1} and lone.found == {1}
+
+
 def test_a_track_beyond_r_is_false_mislocated_within_2r():
     truth = [Target(0.0, 0.0, False)]
     s = score([beliefs(1, belief(0, 30.0, 0.0, p=0.02), belief(1, 0.0, 60.0, p=0.02))],

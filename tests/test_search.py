@@ -14,22 +14,14 @@ from smc import scenario, sprt
 from smc.adapted_prior import adapted, clipped_gaussian_cosines, gaussian_coefficients
 from smc.app.simulated import build
 from smc.basis import Basis
-from smc.belief import (
-    CONFIRMED,
-    REJECTED,
-    TENTATIVE,
-    Track,
-    WeightThresholds,
-    bayes_class,
-    entropy,
-    weights,
-)
+from smc.belief import WeightThresholds, weights
 from smc.domain import Grid, Region
 from smc.evaluation import score
 from smc.messages import TargetBeliefs
 from smc.mission import Mission
 from smc.prior import gaussian
 from smc.targets import Target, detection_probability, ground_truth, look_detections
+from smc.track import CONFIRMED, REJECTED, TENTATIVE, Track, bayes_class, entropy
 from smc_services.fusion import tracker_for
 
 

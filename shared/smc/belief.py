@@ -1,20 +1,17 @@
-"""Target tracks and their beliefs (sec. II.C): location by recursive least squares and
-the footprints that saw the target, detection by SPRT, class by Bayes, the target weights of
-eq. 30, and which detection and which track is which target.
-
-RLS is a filterpy KalmanFilter with identity dynamics and zero process noise over the ATR's
-positions (noise Q_s): for a stationary target exactly the batch least-squares estimate.
-The estimate a track publishes adds what RLS cannot: the camera saw the target only inside
-its footprint, and a detection may be a false alarm (smc.footprints: the posterior on a
-grid about the RLS estimate).
+"""All target tracks, look by look (sec. II.C): which detection and which track is which
+target, and the target weights of eq. 30 (one track: smc.track).
 
 A look's detections are assigned to the tracks at once (GNN, smc.association: the
 Mahalanobis distance under S = P + Q_s, gated, among tracks plausibly inside the
-footprint); one left over starts a track. Its SPRT starts after that detection: the look
-that made the track is why it is tested, not evidence for it (counted, one more false
-alarm would confirm a false track, and Wald's alpha would not hold). Two tracks that are
-statistically one target, and that the looks covering both do not say are two, are merged
-into one, their evidence combined: a target is shown as one track.
+footprint, with each ATR class report against the track's class belief); one left over
+starts a track. Its SPRT starts after that detection: the look that made the track is why
+it is tested, not evidence for it (counted, one more false alarm would confirm a false
+track, and Wald's alpha would not hold). Two tracks that are statistically one target, and
+that the looks covering both do not say are two, are merged into one, their evidence
+combined; while the looks have not decided, both keep a weight, so that the vehicles come
+back. A track between two targets that took detections of each is retracted once the
+tracks of those targets explain its detections (smc.phantoms). A target is shown as one
+track.
 """
 
 from __future__ import annotations
@@ -22,144 +19,24 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.special import chndtr
 
-from smc import association, sprt
-from smc.footprints import posterior_moments
-
-if TYPE_CHECKING:
-    from filterpy.kalman import KalmanFilter
+from smc import association, phantoms, sprt
+from smc.track import (
+    CONFIRMED,
+    REJECTED,
+    TENTATIVE,
+    Track,
+    bayes_class,
+    coverage_probability,
+    entropy,
+    sigmoid,
+)
 
 log = logging.getLogger(__name__)
-
-TENTATIVE, CONFIRMED, REJECTED = "tentative", "confirmed", "rejected"
 ONE_TARGET = 0.0  # LLR of two targets against one at or below which two tracks are one
 MIN_COVERAGE = 0.01  # a track this unlikely to be in the footprint is not a detection's source
-
-
-def _logit(p: float) -> float:
-    p = min(max(p, 1e-12), 1 - 1e-12)
-    return math.log(p / (1 - p))
-
-
-def _sigmoid(z: float) -> float:
-    return 1.0 / (1.0 + math.exp(-z)) if z >= 0 else math.exp(z) / (1.0 + math.exp(z))
-
-
-def entropy(p: float) -> float:
-    """H(p) = -p ln p - (1 - p) ln(1 - p), in nats (eq. 30)."""
-    if p <= 0.0 or p >= 1.0:
-        return 0.0
-    return -p * math.log(p) - (1 - p) * math.log(1 - p)
-
-
-def bayes_class(p: float, observed_adversarial: bool, p_correct: float) -> float:
-    """P(adversarial) after one ATR class report that is right with probability p_correct."""
-    like_adv = p_correct if observed_adversarial else 1 - p_correct
-    like_not = 1 - p_correct if observed_adversarial else p_correct
-    num = p * like_adv
-    den = num + (1 - p) * like_not
-    return num / den if den > 0 else p
-
-
-@dataclass
-class Track:
-    """One hypothesised target."""
-
-    ident: int
-    kf: KalmanFilter
-    llr: float = 0.0
-    p_adversarial: float = 0.5
-    status: str = TENTATIVE
-    detections: int = 0
-    looks: int = 0
-    weight: float = 0.0
-    # every covering look's outcome, by look: (detected, its LLR): what a merge combines
-    evidence: dict[tuple, tuple[bool, float]] = field(default_factory=dict)
-    # its detections: (z_x, z_y, c_x, c_y, R), the ATR's position and the footprint's
-    seen: list[tuple[float, float, float, float, float]] = field(default_factory=list)
-    located: tuple[np.ndarray, np.ndarray] | None = None  # (mean, cov) given footprints
-
-    @classmethod
-    def start(cls, ident: int, z: np.ndarray, R: np.ndarray) -> Track:
-        """A track from its first measurement: x = z, P = R (one least-squares sample)."""
-        from filterpy.kalman import KalmanFilter  # with scipy.stats (~1 s): at the first track
-
-        kf = KalmanFilter(dim_x=2, dim_z=2)
-        kf.x = np.asarray(z, float).copy()
-        kf.P = np.asarray(R, float).copy()
-        kf.F = np.eye(2)
-        kf.H = np.eye(2)
-        kf.R = np.asarray(R, float).copy()
-        kf.Q = np.zeros((2, 2))
-        return cls(ident, kf, detections=1)
-
-    @property
-    def x(self) -> np.ndarray:
-        return self.kf.x if self.located is None else self.located[0]
-
-    @property
-    def P(self) -> np.ndarray:
-        return self.kf.P if self.located is None else self.located[1]
-
-    def locate(self, Q: np.ndarray, q: float) -> None:
-        """The estimate given the detections and their footprints (smc.footprints)."""
-        self.located = posterior_moments(self.kf.x, self.kf.P, np.array(self.seen), Q, q)
-
-    @property
-    def p_detect(self) -> float:
-        return sprt.posterior(self.llr)
-
-    def update_position(self, z: np.ndarray, R: np.ndarray | None = None) -> None:
-        """RLS step: predict (identity, no process noise) then update with noise R."""
-        self.kf.predict()
-        self.kf.update(np.asarray(z, float), R=R)
-        self.detections += 1
-
-    def update_detection(self, llr: float, ln_a: float, ln_b: float, look: tuple = (),
-                         detected: bool = False) -> None:
-        """Add one look's LLR; decide when a Wald threshold is crossed (then stop testing)."""
-        self.looks += 1
-        self.evidence[look] = (detected, llr)
-        if self.status != TENTATIVE:
-            return
-        self.llr += llr
-        self._decide(ln_a, ln_b)
-
-    def _decide(self, ln_a: float, ln_b: float) -> None:
-        if self.llr >= ln_a:
-            self.status = CONFIRMED
-        elif self.llr <= ln_b:
-            self.status = REJECTED
-
-    def absorb(self, other: Track, ln_a: float, ln_b: float) -> None:
-        """Become the one target this track and `other` are (their detections disjoint):
-        location by least squares over both tracks' detections (information sum), class by
-        both tracks' reports (log-odds sum), detection by the looks of either (a look that
-        covered both counts once, as a detection if either took one), decided if either
-        was (Wald's decision is final)."""
-        I1, I2 = np.linalg.inv(self.kf.P), np.linalg.inv(other.kf.P)
-        P = np.linalg.inv(I1 + I2)
-        self.kf.x = P @ (I1 @ self.kf.x + I2 @ other.kf.x)
-        self.kf.P = P
-        self.seen += other.seen
-        self.located = None
-        self.detections += other.detections
-        self.p_adversarial = _sigmoid(_logit(self.p_adversarial) + _logit(other.p_adversarial))
-        decided = self.status if self.status != TENTATIVE else other.status
-        for look, (det, llr) in other.evidence.items():
-            mine = self.evidence.get(look)
-            if mine is None or (det and not mine[0]):
-                self.evidence[look] = (det, llr)
-        self.looks = len(self.evidence)
-        if decided == TENTATIVE:
-            self.llr = sum(llr for _, llr in self.evidence.values())
-            self._decide(ln_a, ln_b)
-        else:
-            self.status, self.llr = decided, max(self.llr, other.llr)
 
 
 @dataclass(frozen=True)
@@ -171,17 +48,25 @@ class WeightThresholds:
     detect_entropy: float = 0.2  # H(pi) [nats]
 
 
-def weights(tracks: list[Track], th: WeightThresholds) -> np.ndarray:
+def weights(tracks: list[Track], th: WeightThresholds, doubt: dict[int, float] | None = None,
+            decided: float = math.inf) -> np.ndarray:
     """w_i = tr(P_i) (1 + H(p_i)) (1 + H(pi_i)) (eq. 30), zero for rejected or resolved
-    tracks, normalised to sum to one (all zero if every track is resolved)."""
+    tracks, normalised to sum to one (all zero if every track is resolved). A track in
+    doubt (`doubt`: ident -> log-odds that it is no target of its own, Tracker._doubts) is
+    resolved only once that is decided (beyond +-`decided`), and weighs (1 + H(doubt))
+    more: the vehicles come back until the looks say whether it is a target."""
+    doubt = doubt or {}
     w = np.zeros(len(tracks))
     for i, t in enumerate(tracks):
         if t.status == REJECTED:
             continue
         tr, hp, hpi = float(np.trace(t.P)), entropy(t.p_adversarial), entropy(t.p_detect)
-        if tr <= th.trace and hp <= th.class_entropy and hpi <= th.detect_entropy:
+        d = doubt.get(t.ident)
+        open_ = d is not None and abs(d) < decided
+        if tr <= th.trace and hp <= th.class_entropy and hpi <= th.detect_entropy and \
+                not open_:
             continue
-        w[i] = tr * (1 + hp) * (1 + hpi)
+        w[i] = tr * (1 + hp) * (1 + hpi) * (1 + (entropy(sigmoid(d)) if open_ else 0.0))
     total = w.sum()
     return w / total if total > 0 else w
 
@@ -210,6 +95,7 @@ class Tracker:
     _next: int = 0
     _looks: int = 0  # looks without an identity of their own, numbered here
     merges: int = 0
+    phantoms: int = 0  # tracks retracted as no target of their own (smc.phantoms)
 
     def state_dict(self) -> dict:
         """Everything the tracks are, as plain values and arrays (a checkpoint)."""
@@ -220,7 +106,8 @@ class Tracker:
              "evidence": [[*k, d, llr] for k, (d, llr) in t.evidence.items()],
              "seen": [list(r) for r in t.seen],
              "located": None if t.located is None else [t.located[0], t.located[1]]}
-            for t in self.tracks], "looks": self._looks, "merges": self.merges}
+            for t in self.tracks], "looks": self._looks, "merges": self.merges,
+            "phantoms": self.phantoms}
 
     def load_state_dict(self, d: dict) -> None:
         """The tracks of a state_dict back (ValueError, KeyError or TypeError if it is
@@ -253,6 +140,7 @@ class Tracker:
             raise ValueError(f"next track id {nxt} not above every track's")
         self.tracks, self._next = tracks, nxt
         self._looks, self.merges = int(d.get("looks", 0)), int(d.get("merges", 0))
+        self.phantoms = int(d.get("phantoms", 0))
 
     def process_look(self, cx: float, cy: float, radius: float, detections,
                      look: tuple[int, ...] | None = None) -> bool:
@@ -264,7 +152,7 @@ class Tracker:
             self._looks += 1
             look = (-1, self._looks)
         zs = [np.array([x, y], float) for x, y, _ in detections]
-        assigned = self._associate(zs, cx, cy, radius)
+        assigned = self._associate(detections, cx, cy, radius)
         changed = False
         took = []
         for k, (z, (_, _, adv)) in enumerate(zip(zs, detections, strict=True)):
@@ -298,20 +186,29 @@ class Tracker:
                 changed = True
         if changed:
             self._merge_duplicates()
-            for t, w in zip(self.tracks, weights(self.tracks, cfg.thresholds), strict=True):
+            self._retract_phantoms()
+            doubt = self._doubts()
+            for t, w in zip(self.tracks, weights(self.tracks, cfg.thresholds, doubt,
+                                                 cfg.ln_a), strict=True):
                 t.weight = float(w)
         return changed
 
     def _associate(self, zs, cx: float, cy: float, radius: float) -> dict[int, int]:
-        """GNN (smc.association) of the look's detections to the tracks plausibly inside
-        the footprint, S = P + Q_s; rejected tracks take none."""
+        """GNN (smc.association) of the look's detections [(x, y, adversarial)] to the
+        tracks plausibly inside the footprint, S = P + Q_s, their class reports against
+        the tracks' class beliefs; rejected tracks take none."""
         candidates = [i for i, t in enumerate(self.tracks) if t.status != REJECTED and
                       coverage_probability(t.x, t.P, cx, cy, radius) >= MIN_COVERAGE]
         if not zs or not candidates:
             return {}
         xs = np.array([self.tracks[i].x for i in candidates])
         Ps = np.array([self.tracks[i].P for i in candidates])
-        got = association.assign(np.array(zs), xs, Ps, self.cfg.R, self.cfg.gate)
+        cls = association.class_cost(np.array([adv for _, _, adv in zs]),
+                                     np.array([self.tracks[i].p_adversarial
+                                               for i in candidates]),
+                                     self.cfg.p_class_correct)
+        got = association.assign(np.array([z[:2] for z in zs]), xs, Ps, self.cfg.R,
+                                 self.cfg.gate, cls)
         return {k: candidates[j] for k, j in got.items()}
 
     def _merge_duplicates(self) -> None:
@@ -333,15 +230,73 @@ class Tracker:
             log.info("tracks %d and %d are one target: merged into %d", a.ident, b.ident,
                      keep.ident)
 
+    def _retract_phantoms(self) -> None:
+        """Retract (reject) every live track that the tracks surely targets explain better
+        than it explains itself, by ln A (_phantoms): the one exception to Wald's decision
+        being final, for a track that no merge removes and that shows a target twice."""
+        for t, llr in self._phantoms():
+            if llr >= self.cfg.ln_a:
+                log.info("track %d is no target of its own: the tracks surely targets "
+                         "explain its %d detections (LLR %.1f); retracted", t.ident,
+                         len(t.seen), llr)
+                t.status, t.weight = REJECTED, 0.0
+                self.phantoms += 1
+
+    def _doubts(self) -> dict[int, float]:
+        """ident -> minus _two_targets, the log-odds that a live track is another's target,
+        for the tracks that are statistically one point with another (`weights`)."""
+        out: dict[int, float] = {}
+        live = [t for t in self.tracks if t.status != REJECTED]
+        for i, a in enumerate(live):
+            for b in live[i + 1:]:
+                llr = self._two_targets(a, b)
+                if llr is not None:
+                    for t in (a, b):
+                        out[t.ident] = max(out.get(t.ident, -math.inf), -llr)
+        return out
+
+    def _phantoms(self) -> list[tuple[Track, float]]:
+        """Lambda (smc.phantoms) of each live track but those surely targets, against
+        those: a track between two targets that took detections of each, which no merge
+        removes (it is one point with neither). Surely targets, one at a time, the surest
+        first: the confirmed tracks that those already sure explain worse than they do by
+        ln A (the confirmation's odds), so that a phantom cannot explain real tracks away
+        nor two phantoms each other."""
+        live = [t for t in self.tracks if t.status != REJECTED and t.seen]
+        rest = [i for i, t in enumerate(live) if t.status == CONFIRMED]
+        if len(rest) < 2:
+            return []
+        p_d = self.cfg.p_d
+        ex = phantoms.Explanations([np.array(t.seen) for t in live],
+                                   np.array([t.x for t in live]),
+                                   np.array([t.P for t in live]),
+                                   np.array([p_d(t.x[0], t.x[1]) for t in live]),
+                                   self.cfg.R, self.cfg.p_fa)
+        sure = np.zeros(len(live), dtype=bool)
+        while rest:
+            llr, k = min((ex.llr(i, sure), k) for k, i in enumerate(rest))
+            if llr > -self.cfg.ln_a:
+                break
+            sure[rest.pop(k)] = True
+        if not sure.any():
+            return []
+        return [(t, ex.llr(i, sure)) for i, t in enumerate(live) if not sure[i]]
+
     def _one_target(self, a: Track, b: Track) -> bool:
         """Two tracks are one target when their estimates are statistically the same point
-        and the looks that covered both do not say two: a target gives at most one
-        detection a look, so two tracks both detected in one look are two targets unless a
-        false alarm came with it. Log-likelihood ratio of two targets against one over the
-        shared looks: a look that detected both, ln(p_d^2 / p_fa); one that did not,
-        ln((1 - p_d^2) / (1 - p_fa)); two when it is positive."""
+        and the looks that covered both do not say two (_two_targets)."""
+        llr = self._two_targets(a, b)
+        return llr is not None and llr <= ONE_TARGET
+
+    def _two_targets(self, a: Track, b: Track) -> float | None:
+        """The shared looks' log-likelihood ratio of two targets against one, for two
+        tracks whose estimates are statistically one point (None for others): a target
+        gives at most one detection a look, so two tracks both detected in one look are two
+        targets unless a false alarm came with it. A look that detected both adds
+        ln(p_d^2 / p_fa); one that did not, ln((1 - p_d^2) / (1 - p_fa)). The tracks'
+        classes are not evidence here: class-aided association sorted the reports."""
         if not association.same_target(a.x, a.P, b.x, b.P, self.cfg.merge_gate):
-            return False
+            return None
         shared = a.evidence.keys() & b.evidence.keys()
         both = sum(1 for k in shared if a.evidence[k][0] and b.evidence[k][0])
         mid = (a.x + b.x) / 2
@@ -349,7 +304,7 @@ class Tracker:
         p_fa = self.cfg.p_fa
         llr = both * math.log(p_d2 / p_fa) + \
             (len(shared) - both) * math.log((1 - p_d2) / (1 - p_fa))
-        return llr <= ONE_TARGET
+        return llr
 
     def _q(self, t: Track) -> float:
         """P(a detection the track took was a false alarm) at the track's place."""
@@ -363,9 +318,3 @@ class Tracker:
         return sprt.llr_look(detected, p_d, self.cfg.p_fa)
 
 
-def coverage_probability(mean, P, cx: float, cy: float, radius: float) -> float:
-    """P(|target - c| <= R) for a target ~ N(mean, P), with P taken as isotropic
-    (sigma^2 = tr(P) / 2): a non-central chi-square with 2 degrees of freedom."""
-    s2 = max(float(np.trace(P)) / 2.0, 1e-12)
-    d2 = (mean[0] - cx) ** 2 + (mean[1] - cy) ** 2
-    return float(chndtr(radius * radius / s2, 2.0, d2 / s2))

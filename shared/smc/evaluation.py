@@ -2,8 +2,10 @@
 
 Each TargetBeliefs message is scored as the operator reads it. Its confirmed tracks are
 assigned one-to-one to the true targets (linear_sum_assignment), a pair allowed only within
-the footprint radius R, cost the distance: as many pairs as can be, then the least total
-distance. Every confirmed track left unassigned is *false*; of those, a *duplicate* lies
+the footprint radius R: as many pairs as can be, then as many with the class decided the
+right way, then the least total distance (two tracks of two targets closer together than
+the ATR's noise, each of its own target's class, are both right however they lie). Every
+confirmed track left unassigned is *false*; of those, a *duplicate* lies
 within 2R of a target another track was assigned to (two tracks shown for one target), a
 *mislocated* one within 2R but beyond R of its nearest target (that target seen badly: the
 paper's measurement noise is 25 ft = R); a track can be both. An assigned track is of the
@@ -96,7 +98,9 @@ def assess(tracks: list[TargetBelief], truth: list[Target], radius: float) -> As
     """One message's confirmed tracks assigned to the targets within R (module docstring)."""
     conf = [b for b in tracks if b.status == "confirmed"]
     d = _distances(confirmed_positions(conf), [(t.x, t.y) for t in truth])
-    pairs = {conf[i].track: j for i, j in assign_within(d, radius)}
+    right_way = np.array([[decided(b.p_adversarial, t.adversarial) for t in truth]
+                          for b in conf], dtype=bool).reshape(d.shape)
+    pairs = {conf[i].track: j for i, j in assign_within(d, radius, ~right_way)}
     taken = np.zeros(len(truth), dtype=bool)
     taken[list(pairs.values())] = True
     false, dup, misl = set(), set(), set()
@@ -121,13 +125,19 @@ def decided(p_adversarial: float, adversarial: bool) -> bool:
     return p_adversarial >= CLASS_DECIDED if adversarial else p_adversarial <= 1 - CLASS_DECIDED
 
 
-def assign_within(d: np.ndarray, gate: float) -> list[tuple[int, int]]:
+def assign_within(d: np.ndarray, gate: float,
+                  worse: np.ndarray | None = None) -> list[tuple[int, int]]:
     """The pairs (row, column) of d, each at most `gate` apart, one-to-one: as many as can be,
-    then the least total distance (a forbidden pair costs more than all allowed ones)."""
+    then as few of those marked `worse` as can be, then the least total distance (costs in
+    three tiers: a worse pair costs more than any distances can sum to, a forbidden pair
+    more than any allowed ones can)."""
     if d.size == 0:
         return []
-    big = (min(d.shape) + 1) * gate + 1.0
-    rows, cols = linear_sum_assignment(np.where(d <= gate, d, big))
+    n = min(d.shape) + 1
+    tier = n * gate + 1.0
+    cost = d if worse is None else d + np.where(worse, tier, 0.0)
+    big = n * (tier + gate) + 1.0
+    rows, cols = linear_sum_assignment(np.where(d <= gate, cost, big))
     return [(int(i), int(j)) for i, j in zip(rows, cols, strict=True) if d[i, j] <= gate]
 
 
