@@ -8,12 +8,19 @@ OUT    ?= out
 
 .PHONY: demo test bench lint clean venv
 
+# The project's own modules compiled to bytecode, as pip does for what it installs (an
+# editable install is not): where PYTHONDONTWRITEBYTECODE is set, every `smc` would
+# otherwise compile them anew (about 0.1-0.2 s of `smc sim`'s start-up, issue 17).
+# A stale file is only recompiled in memory, never run.
+BYTECODE = $(PY) -m compileall -q shared services
+
 venv: $(STAMP)
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'
+	$(BYTECODE)
 	@touch $(STAMP)
 
 # A real mission: router and every service as its own process over Zenoh, 600 s of
@@ -30,6 +37,7 @@ test: $(STAMP)
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
+	$(BYTECODE)
 	$(PY) -m smc.app.benchmarks
 
 lint: $(STAMP)

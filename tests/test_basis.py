@@ -3,8 +3,9 @@
 
 import numpy as np
 import pytest
+import scipy.fft
 
-from smc.basis import Basis
+from smc.basis import Basis, dct2
 from smc.rollout import coverage_gradient
 
 
@@ -53,6 +54,26 @@ def test_dct_equals_direct_quadrature(shape, K):
     d = rng.uniform(0, 1, shape)
     b = Basis(K)
     np.testing.assert_allclose(b.decompose(d), b.decompose_quadrature(d), atol=1e-12)
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 2), (2, 3), (7, 9), (37, 23), (50, 50),
+                                   (64, 64), (200, 199), (500, 500)])
+def test_dct_is_scipy_fft_bit_for_bit(shape):
+    """numpy's DCT-II (smc.basis.dct2) against scipy.fft's, which decompose() used: the same
+    bits, or every seeded mission would fly otherwise (a DCT by Makhoul's FFT, within 2e-16,
+    changed the point-mass ideal bimodal run's trajectory)."""
+    rng = np.random.default_rng(6)
+    d = rng.uniform(0, 1, shape) * 10.0 ** rng.integers(-5, 5)
+    for axis in (0, 1):
+        assert np.array_equal(dct2(d, axis), scipy.fft.dct(d, type=2, axis=axis))
+    assert np.array_equal(dct2(dct2(d, 0), 1), scipy.fft.dctn(d, type=2, norm=None))
+
+
+def test_dct_is_scipy_fft_bit_for_bit_at_every_length_to_300():
+    rng = np.random.default_rng(7)
+    for n in range(1, 301):
+        x = rng.normal(size=(3, n))
+        assert np.array_equal(dct2(x, 1), scipy.fft.dct(x, type=2, axis=1)), n
 
 
 def test_decompose_reconstruct_round_trip_is_exact_with_enough_modes():

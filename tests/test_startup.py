@@ -17,6 +17,9 @@ from smc_services.recorder.mcap_log import McapSink
 # what a command pays for only when it needs it: the RLS filters' filterpy (and the
 # scipy.stats it imports), the figures' matplotlib, the safety filter's daqp, Zenoh
 HEAVY = ["filterpy", "scipy.stats", "matplotlib", "daqp", "zenoh"]
+# what only a mission with a [safety] filter loads: its barriers, QP and compiled kernels
+SAFETY = ["smc.safety", "smc.safety.barriers", "smc.safety.kernel", "smc.safety.qp",
+          "smc.safe_rollout"]
 DATA = ["trajectory.csv", "commands.csv", "metric.csv", "prior.npz"]
 
 
@@ -52,6 +55,37 @@ def test_a_mission_without_targets_filter_or_figures_imports_none_of_them(tmp_pa
     code = (f"from smc.app import cli\nassert cli.main(['sim', 'bimodal', '--duration', '5', "
             f"'--out', {str(tmp_path)!r}, '--quiet', '--no-figures']) == 0")
     assert loaded_after(code, HEAVY) == []
+
+
+def test_a_mission_without_a_safety_filter_imports_none_of_its_modules_nor_scipy_fft(
+        tmp_path):
+    code = (f"from smc.app import cli\nassert cli.main(['sim', 'bimodal', '--duration', '5', "
+            f"'--out', {str(tmp_path)!r}, '--quiet', '--no-figures']) == 0")
+    assert loaded_after(code, SAFETY + ["scipy.fft"]) == []  # numpy's DCT: smc.basis.dct2
+
+
+def test_a_mission_with_a_safety_filter_loads_it():
+    """The other side of the boundary: `crowded` builds its filter and flies through it."""
+    code = ("from smc import scenario\nfrom smc.mission import Mission, make_planner\n"
+            "from smc.coverage import CoverageState\n"
+            "m = Mission.from_scenario(scenario.load('crowded'), vehicles=2)\n"
+            "p = make_planner(m)\nassert p.safety is not None\n"
+            "p.plan(m.start, CoverageState(m.basis, m.region, m.mu), m.altitudes, n_steps=2)")
+    assert loaded_after(code, SAFETY) == SAFETY
+
+
+def test_sim_builds_with_the_gc_off_and_turns_it_back_on(tmp_path):
+    """Start-up runs without cyclic GC passes (what it builds is frozen before the loop);
+    the GC is on again after the run, and after a mission refused before it was built."""
+    code = ("import gc\nfrom smc.app import cli, simulated\nfrozen = []\n"
+            "def freeze(f=simulated.freeze_gc):\n    frozen.append(gc.isenabled())\n    f()\n"
+            "    assert gc.isenabled()\n"
+            "simulated.freeze_gc = freeze\n"
+            f"args = ['sim', 'bimodal', '--out', {str(tmp_path)!r}, '--quiet', '--no-figures']\n"
+            "assert cli.main(args + ['--duration', '5']) == 0 and gc.isenabled()\n"
+            "assert frozen == [False]\n"
+            "assert cli.main(args + ['--duration', '1e9', '--force']) == 2 and gc.isenabled()")
+    assert loaded_after(code, []) == []
 
 
 def test_sim_no_figures_writes_the_data_files_and_no_figure(tmp_path):

@@ -11,7 +11,6 @@ Gaussian with correlated covariance falls back to quadrature on the mission grid
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import ndtr, wofz
 
 from smc.basis import Basis
 from smc.domain import Grid, Region
@@ -37,6 +36,8 @@ def clipped_gaussian_cosines(k: np.ndarray, m: float, s: float) -> np.ndarray:
 
 
 def _F(x: float, t: np.ndarray) -> np.ndarray:
+    from scipy.special import wofz  # at the first belief: scipy.special is 0.1 s to import
+
     if x <= 0:
         return 0.5 * np.exp(-0.5 * x * x + 1j * x * t) * wofz((-t - 1j * x) / SQRT2)
     return np.exp(-0.5 * t * t) - np.conj(_F(-x, t))
@@ -57,6 +58,8 @@ def gaussian_coefficients(basis: Basis, region: Region, mean, cov,
     sv = np.sqrt(cov[1, 1]) / region.height
     cu = clipped_gaussian_cosines(basis.k, float(u), su)
     cv = clipped_gaussian_cosines(basis.k, float(v), sv)
+    from scipy.special import ndtr
+
     mass = (ndtr((1 - u) / su) - ndtr(-u / su)) * (ndtr((1 - v) / sv) - ndtr(-v / sv))
     if mass <= 1e-12:  # a Gaussian entirely outside the region carries no search effort
         return np.zeros((basis.K + 1,) * 2)

@@ -8,10 +8,11 @@ wave-number vector pi (k1, k2) of the unit square.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
-import scipy.fft
 
 
 @dataclass(frozen=True)
@@ -66,7 +67,7 @@ class Basis:
         """
         d = _normalised(density)
         nx, ny = d.shape
-        X = scipy.fft.dctn(d, type=2, norm=None)  # 2^2 * sum d cos cos
+        X = dct2(dct2(d, axis=0), axis=1)  # 2^2 * sum d cos cos
         X = _extend_dct(_extend_dct(X, self.K + 1, axis=0), self.K + 1, axis=1)
         return X / (4.0 * nx * ny) / self.h
 
@@ -83,6 +84,91 @@ class Basis:
         cx = np.cos(np.pi * np.outer(self.k, (np.arange(nx) + 0.5) / nx))
         cy = np.cos(np.pi * np.outer(self.k, (np.arange(ny) + 0.5) / ny))
         return cx.T @ (coeffs / self.h) @ cy
+
+
+def dct2(x: np.ndarray, axis: int) -> np.ndarray:
+    """The unnormalised DCT-II along an axis, X_k = 2 sum_n x_n cos(pi k (2n + 1) / 2N):
+    scipy.fft.dct(x, type=2, axis=axis), the same bits, without importing scipy.fft (0.13 s
+    of `smc sim`'s start-up, most of it scipy's array-API layer). It is pocketfft's
+    algorithm, as scipy runs it, on numpy's pocketfft: one real backward FFT of length N
+    between a butterfly and a twiddle (any other rounding would change seeded missions
+    downstream; tests/test_basis.py holds it to scipy.fft bit for bit)."""
+    c = np.moveaxis(np.asarray(x, dtype=float), axis, -1)
+    N = c.shape[-1]
+    m, half = (N - 1) // 2, (N + 1) // 2
+    # c[0] and (N even) c[N-1] doubled; each pair (c[k], c[k+1]), k odd, k < N-1, becomes
+    # (c[k+1] + c[k], c[k+1] - c[k]); read as FFTPACK's half-complex r0, r1, i1, r2, ...
+    Z = np.zeros(c.shape[:-1] + (N // 2 + 1,), dtype=complex)
+    np.multiply(c[..., 0], 2.0, out=Z.real[..., 0])
+    a, b = c[..., 2:2 * m + 1:2], c[..., 1:2 * m:2]
+    np.add(a, b, out=Z.real[..., 1:m + 1])
+    np.subtract(a, b, out=Z.imag[..., 1:m + 1])
+    if N % 2 == 0 and N > 1:
+        np.multiply(c[..., N - 1], 2.0, out=Z.real[..., N // 2])
+    r = np.fft.irfft(Z, n=N, axis=-1, norm="forward")  # unscaled, as pocketfft's exec
+    tw = _twiddles(N)
+    k = np.arange(1, half)
+    w, wc = tw[k - 1], tw[N - k - 1]  # the twiddles of k and of N - k
+    rk, rkc = r[..., 1:half], r[..., N - 1:N - half:-1]
+    t1 = w * rkc
+    t1 += wc * rk
+    t2 = w * rk
+    t2 -= wc * rkc
+    np.add(t1, t2, out=rk)
+    rk *= 0.5
+    np.subtract(t1, t2, out=rkc)
+    rkc *= 0.5
+    if N % 2 == 0:
+        r[..., half] *= tw[half - 1]
+    return np.moveaxis(r, -1, axis)
+
+
+_PI = np.longdouble("3.141592653589793238462643383279502884197")
+
+
+@lru_cache(maxsize=16)
+def _twiddles(N: int) -> np.ndarray:
+    """cos(2 pi i / 4N) for i = 1..N, rounded as pocketfft's sincos_2pibyn(4N) rounds
+    them: cos and sin of multiples of pi / 16N (libm, by octant), then the product of a
+    fine and a coarse table entry."""
+    n = 4 * N
+    ang = float(np.longdouble(0.25) * _PI / np.longdouble(n))
+    nval = (n + 2) // 2
+    shift = 1
+    while (1 << shift) * (1 << shift) < nval:
+        shift += 1
+    mask = (1 << shift) - 1
+    fine = [(1.0, 0.0)] + [_unity_root(i, n, ang) for i in range(1, mask + 1)]
+    coarse = [(1.0, 0.0)] + [_unity_root(i * (mask + 1), n, ang)
+                             for i in range(1, (nval + mask) // (mask + 1))]
+    out = np.empty(N)
+    for i in range(1, N + 1):
+        (ar, ai), (br, bi) = fine[i & mask], coarse[i >> shift]
+        out[i - 1] = ar * br - ai * bi
+    return out
+
+
+def _unity_root(x: int, n: int, ang: float) -> tuple[float, float]:
+    """(cos, sin) of 2 pi x / n from the octant's own cos or sin (ang = pi / 4n)."""
+    x <<= 3
+    if x < 4 * n:
+        if x < 2 * n:
+            if x < n:
+                return math.cos(x * ang), math.sin(x * ang)
+            return math.sin((2 * n - x) * ang), math.cos((2 * n - x) * ang)
+        x -= 2 * n
+        if x < n:
+            return -math.sin(x * ang), math.cos(x * ang)
+        return -math.cos((2 * n - x) * ang), math.sin((2 * n - x) * ang)
+    x = 8 * n - x
+    if x < 2 * n:
+        if x < n:
+            return math.cos(x * ang), -math.sin(x * ang)
+        return math.sin((2 * n - x) * ang), -math.cos((2 * n - x) * ang)
+    x -= 2 * n
+    if x < n:
+        return -math.sin(x * ang), -math.cos(x * ang)
+    return -math.cos((2 * n - x) * ang), -math.sin((2 * n - x) * ang)
 
 
 def _normalised(density: np.ndarray) -> np.ndarray:

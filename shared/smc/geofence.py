@@ -5,8 +5,25 @@ gates (smc.gates)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from smc.domain import Region
+    from smc.scenario import SafetySpec
+
+
+def fence_polygon(spec: SafetySpec, region: Region) -> np.ndarray | None:
+    """The [safety] geofence's vertices (mission frame; for the planner's barriers, plots
+    and checks), or None without one: its polygon, or the region grown by its margin."""
+    if spec.geofence:
+        return np.asarray(spec.geofence, dtype=float)
+    if spec.geofence_margin is not None:
+        m = spec.geofence_margin
+        x0, x1, y0, y1 = region.x_min - m, region.x_max + m, region.y_min - m, region.y_max + m
+        return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+    return None
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ from smc import prior as priors
 from smc.altitude import assign_layers, layer_count
 from smc.basis import Basis
 from smc.domain import Grid, Region
-from smc.geofence import ConvexFence
+from smc.geofence import ConvexFence, fence_polygon
 from smc.scenario import Scenario, ScenarioError
 from smc.scenario.sections import MAX_FILTERED_VEHICLES, MAX_VEHICLES
 from smc.vehicles import Limits, Model, TeamState
@@ -52,8 +52,6 @@ class Mission:
     @property
     def fence(self) -> np.ndarray | None:
         """The geofence's vertices (mission frame), or None without one."""
-        from smc.safety import fence_polygon
-
         return fence_polygon(self.scenario.safety, self.region)
 
     @property
@@ -145,7 +143,6 @@ def make_planner(m: Mission):
     asks for one (smc.safety), or a baseline (smc.baselines)."""
     from smc.baselines import LawnmowerPlanner, RandomBilliardPlanner
     from smc.planner import Planner
-    from smc.safety import SafetyFilter
 
     sc = m.scenario
     if sc.coordinator.strategy != "smc" and sc.safety.enabled:
@@ -158,6 +155,8 @@ def make_planner(m: Mission):
         return RandomBilliardPlanner(m.region, m.limits, m.horizon, m.dt, m.seed)
     safety = None
     if sc.safety.enabled:
+        from smc.safety import SafetyFilter  # its modules load only for a mission with one
+
         safety = SafetyFilter(sc.safety, m.region, m.model, m.limits, m.dt,
                               sc.vehicle_sim.climb_rate_max)
     return Planner(m.basis, m.region, m.model, m.limits, m.horizon, m.dt, safety=safety)

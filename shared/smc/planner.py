@@ -5,16 +5,19 @@ each vehicle's time-parameterised trajectory command (eq. 33) at its altitude Z_
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from smc import dynamics, safe_rollout
+from smc import dynamics
 from smc.basis import Basis
 from smc.coverage import CoverageState
 from smc.domain import Region
 from smc.rollout import PX, PY, SPEED, THETA, TURN, rollout
-from smc.safety import SafetyFilter
 from smc.vehicles import Limits, Model, TeamState
+
+if TYPE_CHECKING:  # the filter's modules and kernels load only for a mission that has one
+    from smc.safety import SafetyFilter
 
 
 @dataclass
@@ -73,6 +76,8 @@ class Planner:
             S0, ks0 = S.copy(), kernel_state.copy()
         inside = rollout(int(self.model), n, self.dt, S, *args, kernel_state, record)
         if self.safety is not None:
+            from smc import safe_rollout
+
             z_target = np.asarray(altitudes, dtype=float)
             alt = self.safety.altitudes(z_target if z0 is None else z0, z_target,
                                         self.dt * np.arange(n + 1))  # z, zdot, apart

@@ -3,6 +3,7 @@ processes over Zenoh, or announce one to deployed services) and say how it went.
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import sys
@@ -25,6 +26,17 @@ def _bar(total: float, desc: str, quiet: bool):
 
 
 def sim(args) -> int:
+    """`smc sim`. What its start-up builds (the imports, the mission, the services) lives
+    as long as the run: the cyclic GC is off until the loop, where it is frozen out of the
+    GC's passes (simulated.freeze_gc); its passes were 0.1-0.2 s of the start-up."""
+    gc.disable()
+    try:
+        return _sim(args)
+    finally:
+        gc.enable()
+
+
+def _sim(args) -> int:
     from smc.mission import Mission
 
     sc = scenarios.effective(scenarios.load(args.scenario), strategy=args.strategy)
@@ -130,6 +142,7 @@ def _sim_ideal(mission, out: Path, bar, figures: bool, timings: dict) -> dict:
         bar.update(round(t) - bar.n)
         bar.set_postfix_str(f"phi={phi:.4f}", refresh=False)
 
+    gc.enable()
     timings["start-up"], t0 = _process_age(), time.perf_counter()
     res = simulate(mission, progress)
     timings["loop"], t0 = time.perf_counter() - t0, time.perf_counter()

@@ -141,9 +141,13 @@ def freeze_gc() -> None:
     (gc.freeze), which walked it again and again and cost a quarter of a 1,000-vehicle
     run's time (as smc.launch.node does for a service between missions). For a process
     that runs one simulation (`smc sim`); one that builds many would keep their garbage.
+    Nothing is collected first: `smc sim` runs its start-up with the GC off (missions.sim),
+    and a collection here found 2,000-3,100 unreachable objects of 130,000-160,000
+    (bimodal, search, crowded) for 50-140 ms of start-up; they stay, frozen with the rest.
+    The GC is on again after this.
     """
-    gc.collect()
     gc.freeze()
+    gc.enable()
 
 
 def build(mission: Mission, mission_name: str = "sim", faults: Iterable[Fault] = (),

@@ -45,12 +45,8 @@ from __future__ import annotations
 import numpy as np
 
 from smc.domain import Region
-from smc.safety.barriers import (
-    Barriers,
-    fence_polygon,
-    min_distance_to_polygon,
-    min_pair_distance,
-)
+from smc.geofence import fence_polygon
+from smc.safety.barriers import Barriers, min_distance_to_polygon, min_pair_distance
 from smc.safety.qp import BarrierQP, FilterStats
 from smc.scenario import SafetySpec
 from smc.vehicles import Limits, Model

@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from smc.domain import Region
+from smc.geofence import fence_polygon
 from smc.safety import kernel
 from smc.scenario import SafetySpec
 from smc.vehicles import Limits, Model
@@ -169,17 +170,6 @@ class Barriers:
         same_sign = (np.sign(gaps) == np.sign(gaps[0])).all(axis=0)
         apart = same_sign & (np.abs(gaps).min(axis=0) >= self.D)
         return z, zdot, apart
-
-
-def fence_polygon(spec: SafetySpec, region: Region) -> np.ndarray | None:
-    """The geofence's vertices (for plots and checks), or None."""
-    if spec.geofence:
-        return np.asarray(spec.geofence, dtype=float)
-    if spec.geofence_margin is not None:
-        m = spec.geofence_margin
-        x0, x1, y0, y1 = region.x_min - m, region.x_max + m, region.y_min - m, region.y_max + m
-        return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
-    return None
 
 
 def min_distance_to_polygon(x, y, poly) -> np.ndarray:
