@@ -274,3 +274,14 @@ def test_service_by_service_deployment(tmp_path):
     cmds = {m.vehicle for _, _, m in messages if isinstance(m, TrajectoryCommand)}
     poses = [m for _, _, m in messages if isinstance(m, TruePose)]
     assert cmds == {0, 1} and max(p.t for p in poses) > 25.0  # bimodal has 2 vehicles
+
+
+@pytest.mark.parametrize("unit", sorted(p.name for p in UNITS.glob("smc-*.service")
+                                        if p.name != "smc-router.service"))
+def test_each_unit_runs_at_its_roles_cpu_priority(unit):
+    """systemd sets Nice= before the unit's seccomp filter (which denies setpriority) is in
+    force, so a niced role (the viewer, roles.Role.nice) is niced by its unit."""
+    from smc.runtime import roles
+
+    name = unit.removeprefix("smc-").removesuffix(".service").removesuffix("@")
+    assert int(_unit(UNITS / unit)["Service"].get("Nice", "0")) == roles.role(name).nice

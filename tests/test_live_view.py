@@ -148,7 +148,7 @@ def test_smc_run_live_serves_foxglove(tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True)
     try:
         got = listen(f"ws://127.0.0.1:{port}", 3.0, connect_timeout=60.0)
-        niceness = {name: os.getpriority(os.PRIO_PROCESS, pid)
+        priority = {name: (os.getpriority(os.PRIO_PROCESS, pid), os.sched_getscheduler(pid))
                     for pid, name in processes_of(tmp_path / "run")}
         out, _ = run.communicate(timeout=120)
     finally:
@@ -162,10 +162,16 @@ def test_smc_run_live_serves_foxglove(tmp_path):
     assert got.of("/vehicles/poses") and got.of("/grid/coverage_deficit")
     assert (tmp_path / "run" / "logs" / "viewer.log").exists()
     assert not children_of(tmp_path / "run")  # the viewer stopped with the rest
-    # the viewer draws below the flight's priority; the services that fly do not yield
-    assert niceness.get("smc_services.viewer", 0) >= 10, niceness
-    assert niceness["smc_services.coordinator"] == niceness["smc_services.fusion"] == \
-        os.getpriority(os.PRIO_PROCESS, 0), niceness
+    # the viewer draws below the flight's priority, at nice 10 under the normal policy (so
+    # that it keeps up with what the router sends it: smc_services.viewer); every other
+    # service of the mission runs as the launcher does, neither niced nor SCHED_IDLE
+    nice, policy = priority.get("smc_services.viewer", (0, None))
+    assert nice >= 10 and policy == os.SCHED_OTHER, priority
+    ours = (os.getpriority(os.PRIO_PROCESS, 0), os.sched_getscheduler(0))
+    flight = {f"smc_services.{m}" for m in ("vehicle_sim", "atr_sensor", "coordinator",
+                                            "fusion", "recorder")}
+    assert flight <= set(priority), priority
+    assert all(priority[m] == ours for m in flight), (priority, ours)
 
 
 def processes_of(out) -> list[tuple[int, str]]:

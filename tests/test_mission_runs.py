@@ -364,3 +364,26 @@ def test_smc_stop_without_a_config_or_a_router(tmp_path):
 def _smc(*args):
     return subprocess.run([sys.executable, "-m", "smc.app.cli", *args], capture_output=True,
                           text=True, timeout=120, stdin=subprocess.DEVNULL)
+
+
+def test_a_niced_role_lowers_its_priority_once_and_runs_on_where_that_is_refused(
+        monkeypatch, caplog):
+    """The viewer's nice 10 (roles.Role.nice): taken from the launcher's priority; kept
+    where the process already has it (a systemd unit's Nice=, `nice -n`); a refusal (the
+    unit's seccomp filter denies setpriority, EPERM) is a warning, not a dead service."""
+    probe = ("import logging, os; from smc.launch import node; "
+             "node.lower_priority(10, logging.getLogger()); "
+             "print(os.getpriority(os.PRIO_PROCESS, 0))")
+    for prefix, want in (([], 10), (["nice", "-n", "12"], 12), (["nice", "-n", "3"], 13)):
+        out = subprocess.run([*prefix, sys.executable, "-c", probe], capture_output=True,
+                             text=True, timeout=60, check=True).stdout
+        assert int(out) == want, (prefix, out)
+
+    def refused(n):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(node.os, "getpriority", lambda which, who: 0)
+    monkeypatch.setattr(node.os, "nice", refused)
+    with caplog.at_level(logging.INFO):
+        node.lower_priority(10, LOG)
+    assert "left at nice 0" in caplog.text and "Operation not permitted" in caplog.text

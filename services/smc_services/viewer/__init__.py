@@ -19,6 +19,15 @@ SCENE_PERIOD, the fields GRID_PERIOD (reconstructing them costs most), and the r
 every REGION_PERIOD for clients that connect later. Log times are the wall clock of the
 mission (its announced start plus mission time over speed). The server outlives the
 process's mission runs (one port), showing each in turn.
+
+CPU: below the services that fly, at nice 10 (roles.Role.nice), and not lower. Every
+publisher puts with CongestionControl.BLOCK: once a subscriber's socket buffers are full,
+the router waits (up to its wait_before_close) to hand it more, and so can hold up that
+publisher's samples to everyone. A view must keep up with what it is sent (a tenth of a
+core at x20 with 4 vehicles, a third of it Zenoh receiving the states its ingress drops);
+nice 10 is a share that a busy machine still grants, SCHED_IDLE (a core only when nothing
+else wants one) next to none under sustained load, and at x20 on 2 cores it kept the mission no
+more states than nice 10 did.
 """
 
 from __future__ import annotations
@@ -55,7 +64,9 @@ class Viewer(Service):
         """Its Zenoh session drops, in Zenoh's Rust before any Python sees them, a vehicle's
         states, commands and looks beyond INGRESS_HZ of wall time: what a view at its rates
         cannot show, and at x20 with 4 vehicles nine in ten states (the view took a fifth
-        of a core decoding and gating them)."""
+        of a core decoding and gating them). The router still sends them all, and
+        receiving them is a third of what the view costs; only the router's own config
+        (an egress item on the viewer's link) could drop them before."""
         per = {"state": keys.state, "command": keys.command, "look": keys.look}
         rules = [{"key_expr": per[k](i), "freq": hz} for i in range(_fleet(mission))
                  for k, hz in INGRESS_HZ.items()]

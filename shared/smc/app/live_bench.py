@@ -19,8 +19,9 @@ def live_cost(speed: float = 20.0, vehicles: int = 4, duration: float = 600.0,
     the order ABBA...: a drift of the machine's load falls on both alike).
 
     The client stands in for Foxglove on the operator's computer: on this one machine it
-    is a process of its own at the lowest CPU priority (nice 19), as the flood bench's
-    peer is; the viewer runs at its role's priority (roles.Role.nice)."""
+    is a process of its own under SCHED_IDLE (it runs only on a core nothing else wants;
+    the server drops what a slow client has not taken, so it never holds the viewer up);
+    the viewer runs at its role's priority (roles.Role.nice)."""
     rows = []
     for k in range(2 * pairs):
         live = (k % 4) in (1, 2)
@@ -40,7 +41,7 @@ def live_cost(speed: float = 20.0, vehicles: int = 4, duration: float = 600.0,
 
 class _Client:
     """A process that subscribes to every channel the server advertises and counts what
-    comes, at nice 19 (Foxglove, elsewhere)."""
+    comes, under SCHED_IDLE (Foxglove, elsewhere)."""
 
     def __init__(self, url: str):
         ctx = mp.get_context("spawn")
@@ -63,10 +64,20 @@ class _Client:
 
 
 def _client_main(url: str, stop, out) -> None:
-    os.nice(19)
+    _idle()
     counts = [0, 0]
     asyncio.run(_listen(url, stop, counts))
     out.send(tuple(counts))
+
+
+def _idle() -> None:
+    """This process (and the threads it starts) on the CPU only when no other process
+    wants it: SCHED_IDLE, whose tasks any other preempts at once; nice 19 where it is
+    refused."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):  # not Linux, or a sandbox's seccomp filter
+        os.nice(19)
 
 
 async def _listen(url: str, stop, counts: list[int]) -> None:

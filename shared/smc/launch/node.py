@@ -134,8 +134,7 @@ def prepare(service_class: type[Service], args, log: logging.Logger):
     the exit code 2, said in the log, if the scenario, config or an option is bad."""
     role = service_class.role
     if nice := roles.role(role).nice:
-        os.nice(nice)  # below the flight's services (roles.Role.nice)
-        log.info("CPU priority lowered by %d (nice), below the services that fly", nice)
+        lower_priority(nice, log)
     try:
         mission = Mission.from_scenario(scenarios.load(args.scenario))
         keys = Keys(args.mission)
@@ -146,6 +145,23 @@ def prepare(service_class: type[Service], args, log: logging.Logger):
         log.error("%s", e)
         return 2
     return mission, keys, cfg
+
+
+def lower_priority(nice: int, log: logging.Logger) -> None:
+    """Below the flight's services by `nice` (roles.Role.nice), unless already there (a
+    systemd unit's Nice=, or `nice -n`). A refusal (a unit's seccomp filter denies
+    setpriority) is said in the log, not fatal: the service runs at the priority it has."""
+    now = os.getpriority(os.PRIO_PROCESS, 0)
+    if now >= nice:
+        log.info("CPU priority nice %d, below the services that fly", now)
+        return
+    try:
+        os.nice(nice)
+    except OSError as e:
+        log.warning("CPU priority left at nice %d (lowering it by %d was refused: %s)",
+                    now, nice, e.strerror)
+        return
+    log.info("CPU priority lowered by %d (nice), below the services that fly", nice)
 
 
 def between_missions() -> None:
