@@ -1,11 +1,22 @@
-"""Shared fixtures: shipped scenarios, and the same scenario rescaled and shifted."""
+"""Shared fixtures: shipped scenarios, the same scenario rescaled and shifted, and the
+reaping of what a test started."""
 
 from __future__ import annotations
 
 import msgspec
 import pytest
+from processes import kill_left
 
 from smc import scenario
+
+
+@pytest.fixture
+def reap(tmp_path):
+    """A list for the test's Popens; after the test, also when it failed, each killed, and
+    every process with its folder on the command line (tests/processes.py)."""
+    started: list = []
+    yield started
+    kill_left(tmp_path, started)
 
 
 @pytest.fixture(scope="session")

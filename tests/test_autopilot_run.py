@@ -10,6 +10,7 @@ import subprocess
 import sys
 
 import pytest
+from processes import children_of
 
 from smc.messages import MissionStatus, TrajectoryCommand, TruePose, VehicleState
 from smc_services.recorder.mcap_log import read_mcap
@@ -51,5 +52,4 @@ def test_a_mission_flown_through_mavlink_autopilots(tmp_path):
             assert said in log, (v, said)
         sim = (out / "logs" / f"mavlink-sim-{v}.log").read_text()
         assert "-> OFFBOARD" in sim and "Armed" in sim
-    left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
-    assert not left.stdout.split()  # every process stopped, the simulated autopilots too
+    assert not children_of(out)  # every process stopped, the simulated autopilots too

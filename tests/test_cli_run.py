@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from processes import children_of
 from test_mcap_log import check_log
 
 from smc import scenario
@@ -27,12 +28,6 @@ def smc_run(out, *extra, duration="30", speed="20"):
         [sys.executable, "-m", "smc.app.cli", "run", "bimodal", "--vehicles", "2", "--speed", speed,
          "--duration", duration, "--out", str(out), "--quiet", *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
-
-
-def children_of(out) -> list[int]:
-    """PIDs of processes still running with this output folder on their command line."""
-    found = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
-    return [int(p) for p in found.stdout.split()]
 
 
 def wait_for(predicate, timeout=60.0):
@@ -56,24 +51,6 @@ def coordinator_once_started(out) -> int:
                            capture_output=True, text=True).stdout.split()
     assert found
     return int(found[0])
-
-
-@pytest.fixture
-def reap(tmp_path):
-    """Kills what a test left running, also when it failed: the launchers it started and
-    every process with its folder on the command line (the launcher's children live in
-    sessions of their own, so killing the launcher leaves them)."""
-    procs = []
-    yield procs
-    for p in procs:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
-    for pid in children_of(tmp_path):
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
 
 
 def test_run_writes_logs_log_and_files_and_export_reproduces_them(tmp_path, reap):

@@ -5,9 +5,7 @@ processes on loopback, explicit endpoints, multicast scouting off; every process
 starts is stopped by it, also when it fails."""
 
 import json
-import os
 import re
-import signal
 import subprocess
 import sys
 import threading
@@ -166,19 +164,6 @@ def test_a_fleet_host_is_seen_on_the_bus_as_a_process_per_vehicle(tmp_path, proc
     for i in range(3):  # each at its own rate: 10 Hz of mission time at x10
         states = heard.samples[f"smc/{MISSION}/vehicle/{i}/state"]
         assert {m["vehicle"] for _, m in states} == {i} and len(states) >= 50, len(states)
-
-
-@pytest.fixture
-def reap(tmp_path):
-    """After the test, SIGKILL whatever still runs with its folder on the command line
-    (the launcher's children live in sessions of their own: a killed launcher leaves them)."""
-    yield
-    found = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True)
-    for pid in map(int, found.stdout.split()):
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
 
 
 def test_smc_run_per_host_flies_a_mission_on_fleet_hosts(tmp_path, reap):

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_cli_run import children_of
+from processes import children_of
 
 from smc import scenario as scenarios
 from smc.launch.netns import Netns, NetnsError, namespaces

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 from foxglove_client import listen
-from test_cli_run import children_of
+from processes import children_of
 
 from smc import scenario as scenarios
 from smc.app.simulated import build

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from processes import children_of
 
 from smc.launch import denials, security
 from smc.launch.launcher import Proc, free_port, wait_port
@@ -407,8 +408,7 @@ def test_smc_run_secure_flies_and_keeps_its_secrets(tmp_path):
     # nothing of the mission's own services was denied
     assert all(k.startswith("tls: ") for k in denials.denials(router_log))
     assert router_log.stat().st_size < 20_000  # Zenoh's TRACE decisions did not reach it
-    left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
-    assert not left.stdout.split()
+    assert not children_of(out)
 
 
 # -- helpers --------------------------------------------------------------------------------

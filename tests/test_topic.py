@@ -5,9 +5,7 @@
 from __future__ import annotations
 
 import json
-import os
 import re
-import signal
 import subprocess
 import sys
 import threading
@@ -17,7 +15,8 @@ from pathlib import Path
 
 import msgspec
 import pytest
-from test_cli_run import children_of, started, wait_for
+from processes import kill_left
+from test_cli_run import started, wait_for
 
 from smc import scenario
 from smc.app import cli
@@ -45,13 +44,7 @@ def live(tmp_path_factory):
         assert run.poll() is None, err.read_text()
         yield out / "zenoh-client.json5"
     finally:
-        run.kill()
-        run.wait()
-        for pid in children_of(out):  # the launcher's children live in their own sessions
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        kill_left(out, [run])
 
 
 READER_WAIT = 1.5  # wall s the documented reader listens
