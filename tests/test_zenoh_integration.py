@@ -23,7 +23,11 @@ from smc_services.recorder.mcap_log import read_mcap
 
 pytestmark = pytest.mark.zenoh
 
-SPEED = 20.0
+# These check what the system does, not how fast (make bench): x10, which this 2-core
+# machine keeps with two CPU-bound processes beside the suite. At x20 those starved the
+# vehicle simulator for 70 ms of wall time (a 1.4 s gap in its states) and bunched a
+# forger's paced puts at the router's per-key limiter, which dropped some before any gate.
+SPEED = 10.0
 # Tracking bound: a fifth of the camera footprint radius (R = 25 ft). Far below R, the
 # footprint the vehicle actually sweeps is the one the planner meant; the autopilot's
 # 0.25 s lag, 1 ft/s gusts and 0.5 ft estimate noise give a median near 0.6 ft.
