@@ -186,8 +186,11 @@ def test_a_log_is_readable_record_by_record_and_whole_at_a_clean_close(tmp_path)
 def test_a_killed_coordinator_respawns_from_its_checkpoint_file_and_the_mission_flies_on(
         tmp_path):
     sc = scenarios.load("bimodal")
-    kill_at, end = 20.0, 45.0  # mission s; at x10
-    with launcher.ProcessMission(sc, tmp_path, vehicles=2, speed=10.0, duration=end,
+    # mission s, at x10; the mission's T_f (120 s) lies well beyond where the test stops
+    # (45 s, or 10 s after a respawn that a loaded machine slowed): a coordinator that came
+    # back after T_f would find the mission over, with no status of its own to show
+    kill_at, end = 20.0, 45.0
+    with launcher.ProcessMission(sc, tmp_path, vehicles=2, speed=10.0, duration=120.0,
                                  mission="restart") as m:
         m.bring_up(timeout=120)
         m.start_mission()
