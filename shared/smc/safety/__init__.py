@@ -45,14 +45,12 @@ from __future__ import annotations
 import numpy as np
 
 from smc.domain import Region
-from smc.geofence import fence_polygon
 from smc.safety.barriers import Barriers, min_distance_to_polygon, min_pair_distance
 from smc.safety.qp import BarrierQP, FilterStats
 from smc.scenario import SafetySpec
 from smc.vehicles import Limits, Model
 
-__all__ = ["FilterStats", "SafetyFilter", "fence_polygon", "min_distance_to_polygon",
-           "min_pair_distance"]
+__all__ = ["FilterStats", "SafetyFilter", "min_distance_to_polygon", "min_pair_distance"]
 
 
 class SafetyFilter(Barriers):
