@@ -23,7 +23,7 @@ SERVICES = ["router", "recorder", "fusion", "coordinator", "atr-sensor-0", "atr-
             "vehicle-sim-0", "vehicle-sim-1"]
 
 
-def smc_run(out, *extra, duration="30", speed="20"):
+def smc_run(out, *extra, duration="30", speed="10"):
     return subprocess.Popen(
         [sys.executable, "-m", "smc.app.cli", "run", "bimodal", "--vehicles", "2", "--speed", speed,
          "--duration", duration, "--out", str(out), "--quiet", *extra],
@@ -130,7 +130,7 @@ def test_killed_recorder_loses_at_most_a_second(tmp_path):
 def test_search_runs_over_zenoh_too(tmp_path, reap):
     out = tmp_path / "search"
     p = subprocess.Popen(
-        [sys.executable, "-m", "smc.app.cli", "run", "search", "--speed", "20", "--duration",
+        [sys.executable, "-m", "smc.app.cli", "run", "search", "--speed", "10", "--duration",
          "60", "--out", str(out), "--quiet"], stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     reap.append(p)
@@ -147,14 +147,14 @@ def test_search_runs_over_zenoh_too(tmp_path, reap):
 
 
 def test_a_frozen_coordinator_fails_the_run_and_says_why(tmp_path, reap):
-    """SIGSTOP for 2.5 s of wall time (50 mission s at x20) of a 60 s mission: the vehicles
+    """SIGSTOP for 5 s of wall time (50 mission s at x10) of a 60 s mission: the vehicles
     loiter meanwhile; the run says which figure fell short and exits 1, not 0."""
     out = tmp_path / "run"
     p = smc_run(out, duration="60")
     reap.append(p)
     victim = coordinator_once_started(out)
     os.kill(victim, signal.SIGSTOP)
-    time.sleep(2.5)
+    time.sleep(5.0)
     os.kill(victim, signal.SIGCONT)
     stdout, stderr = p.communicate(timeout=120)
     assert p.returncode == 1, (stdout, stderr)

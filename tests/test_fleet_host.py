@@ -169,7 +169,7 @@ def test_a_fleet_host_is_seen_on_the_bus_as_a_process_per_vehicle(tmp_path, proc
 def test_smc_run_per_host_flies_a_mission_on_fleet_hosts(tmp_path, reap):
     out = tmp_path / "run"
     r = subprocess.run([sys.executable, "-m", "smc.app.cli", "run", "bimodal", "--vehicles",
-                        "4", "--per-host", "2", "--speed", "20", "--duration", "30", "--out",
+                        "4", "--per-host", "2", "--speed", "10", "--duration", "30", "--out",
                         str(out), "--quiet", "--no-figures"],
                        capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
     assert r.returncode == 0, r.stderr
