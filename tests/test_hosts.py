@@ -268,8 +268,13 @@ def test_messages_cross_the_linked_routers_both_ways_and_over_an_alternate(plain
 @pytest.mark.zenoh
 def test_a_silent_link_is_seen_within_the_lease_and_linked_again_within_a_second(plain):
     """The ground's router frozen (SIGSTOP: its link says nothing, as a datalink gone):
-    uav0's router closes the link once the lease runs out; continued, it links again.
-    Killed and restarted on its port, the same."""
+    uav0's router closes the link once the lease runs out (the ground's token gone);
+    continued, it links again (the ground's messages reach uav0). Killed and restarted on
+    its port, the same. The token itself need not come back: in 3 of some 50 freezes
+    beside CPU-bound processes Zenoh 1.10.2's ground router did not send it over the new link
+    (routing debug: "Network graph doesn't contain destination node"), while messages
+    crossed and a token declared afterwards did; the coordinator takes a vehicle back on
+    its states for this (tests/test_restarts.py)."""
     hosts, configs, procs, d = plain
     seen: list[tuple[float, object]] = []
     with session(configs["ground"], "coordinator") as ground, \
@@ -284,14 +289,12 @@ def test_a_silent_link_is_seen_within_the_lease_and_linked_again_within_a_second
             assert wait_for(lambda: len(seen) == 2, 10)
             dead = seen[1][0] - t_stop
             procs["ground"].send_signal(signal.SIGCONT)
-            t_cont = time.monotonic()
-            assert wait_for(lambda: len(seen) == 3, 10)
-            back = seen[2][0] - t_cont
+            back = arrival(ground, v0, KEYS.command(0))
+            assert back is not None, "no message of the ground's reached uav0 again"
         finally:
             watch.undeclare()
             token.undeclare()
-    assert [k for _, k in seen] == [zenoh.SampleKind.PUT, zenoh.SampleKind.DELETE,
-                                    zenoh.SampleKind.PUT]
+    assert [k for _, k in seen[:2]] == [zenoh.SampleKind.PUT, zenoh.SampleKind.DELETE]
     stop(procs["ground"])
     time.sleep(2.5)  # uav0's router tries again every half second by now (RETRY)
     procs["ground"] = start_router("ground", configs["ground"].router, d)

@@ -140,6 +140,27 @@ def test_a_restarted_vehicle_flies_on_from_its_checkpoint(faultless):
     assert tracking[0] <= cmd.issued + spec.latency + STATE_PERIOD + 1e-9
 
 
+def test_a_vehicle_whose_token_vanished_while_it_flies_on_rejoins_on_its_next_state():
+    """vehicle-sim-1's token withdrawn at T_KILL, the process running on (what Zenoh's
+    routers may leave after a datalink returns): the coordinator drops it at once, and
+    takes it back at its first state stamped beyond the trust gates' future tolerance
+    after that (none of a dead one's states in flight could be), for good."""
+    sm = build(mission(), faults=[Fault(T_KILL, "unseen", "vehicle-sim", 1)])
+    sm.run_until(END)
+    future = SEARCH.trust.future_tolerance
+    back = next(m.t for _, m in received(sm, VehicleState, after=T_KILL, vehicle=1)
+                if m.t > T_KILL + future)
+    status = [m for _, m in received(sm, MissionStatus, after=T_KILL)]
+    assert [s.live for s in status if s.t < back] == \
+        [[0]] * len(ticks(FIRST_REPLAN, REPLAN_PERIOD, T_KILL, back))
+    assert {tuple(s.live) for s in status if s.t > back} == {(0, 1)}
+    cmds = [m.issued for _, m in received(sm, TrajectoryCommand, after=T_KILL, vehicle=1)]
+    assert cmds[0] == ticks(FIRST_REPLAN, REPLAN_PERIOD, back, END)[0]  # the next replan
+    assert len(cmds) == len(ticks(FIRST_REPLAN, REPLAN_PERIOD, back, END))
+    assert ("vehicle-sim", 1) in sm.nodes and not any(
+        k.endswith("vehicle-sim/1") for k in sm.sim._alive)  # still unseen, still flying
+
+
 def test_a_restarted_sensor_counts_on_and_does_not_repeat_old_looks(faultless):
     sm = build(mission(), faults=down("atr-sensor", 0))
     sm.run_until(T_BACK)

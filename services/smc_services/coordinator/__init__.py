@@ -17,7 +17,11 @@ Each state report is a sample of the coverage C_t (eq. 1) standing for the time 
 vehicle's next report; reports wait [coordinator] reorder_window to be counted in time
 order (a late one is not lost), and the planner sees the waiting ones provisionally. A
 vehicle whose liveliness token vanishes is dropped at once; one that is alive but silent
-for stale_timeout is left out of planning until it reports again.
+for stale_timeout is left out of planning until it reports again. A dropped vehicle whose
+token does not come back but whose states do, stamped after it was dropped (beyond the
+trust gates' future tolerance, so that no state of a dead one in flight counts), rejoins:
+after a datalink outage Zenoh 1.10's routers may not bring a token back across a link
+that came back, while the vehicle's states cross it again (tests/test_hosts.py).
 
 The search prior adapts to the beliefs (eq. 28-29), recomputed only when they change, from
 closed-form coefficients of each target's Gaussian. The coverage flown so far is kept:
@@ -72,6 +76,7 @@ class Coordinator(Service):
         self.layers = {i: float(z) for i, z in enumerate(m.altitudes)}
         self.stale = m.scenario.coordinator.stale_timeout
         self.live: set[int] = set()
+        self.left: dict[int, float] = {}  # vehicle -> the mission time its token vanished
         self.latest: dict[int, VehicleState] = {}
         self.sent: dict[int, TrajectoryCommand] = {}  # the last command of each vehicle
         self.beliefs: TargetBeliefs | None = None
@@ -147,11 +152,14 @@ class Coordinator(Service):
         i = key_id(key, -1)
         if i is None:
             return
+        if alive:
+            self.left.pop(i, None)
         if alive and i not in self.live:
             self.live.add(i)
             self.ctx.log.info("vehicle %d joined: now %s", i, sorted(self.live))
         elif not alive and i in self.live:
             self.live.discard(i)
+            self.left[i] = self.ctx.clock.now()
             self.latest.pop(i, None)
             self.sent.pop(i, None)
             x, y, dt = self.reports.drop(i)  # what it flew until it left is coverage
@@ -162,8 +170,17 @@ class Coordinator(Service):
 
     def on_state(self, key: str, st: VehicleState) -> None:
         i = st.vehicle
-        if key_id(key, -2) != i or i not in self.live:
+        if key_id(key, -2) != i:
             return
+        if i not in self.live:
+            gone = self.left.get(i)
+            if gone is None or st.t <= gone + self.ctx.gates.future:
+                return
+            del self.left[i]
+            self.live.add(i)
+            self.ctx.log.warning("vehicle %d reports again (t=%.1f s) without its liveliness "
+                                 "token, gone since t=%.1f s: rejoined, now %s", i, st.t,
+                                 gone, sorted(self.live))
         self.reports.add(i, st.t, st.x, st.y)  # coverage, in time order, whenever it came
         prev = self.latest.get(i)
         if prev is None or st.t > prev.t:  # planning starts from the newest

@@ -36,16 +36,18 @@ RUN = 0.0  # the mission's run in its checkpoints: the start on the simulated cl
 
 @dataclass(frozen=True)
 class Fault:
-    """At mission time t, kill or restart one service node (role, id)."""
+    """At mission time t, kill or restart one service node (role, id), or withdraw its
+    liveliness token while it runs on ("unseen")."""
 
     t: float
-    action: str  # "kill" | "restart"
+    action: str  # "kill" | "restart" | "unseen"
     role: str
     ident: int = 0
 
     def __post_init__(self) -> None:
-        if self.action not in ("kill", "restart"):
-            raise ValueError(f"fault action {self.action!r}: expected 'kill' or 'restart'")
+        if self.action not in ("kill", "restart", "unseen"):
+            raise ValueError(f"fault action {self.action!r}: expected 'kill', 'restart' or "
+                             "'unseen'")
         if self.role not in roles.SERVICES:
             raise ValueError(f"fault role {self.role!r}: expected one of "
                              f"{', '.join(roles.SERVICES)}")
@@ -105,6 +107,11 @@ class SimulatedMission:
         node = self.nodes.pop((role, ident))
         node.clock.close()
         node.bus.close()
+
+    def unseen(self, role: str, ident: int = 0) -> None:
+        """A node's liveliness token gone while it runs on: what Zenoh 1.10's routers may
+        do to a token across a link that came back (tests/test_hosts.py)."""
+        self.nodes[(role, ident)].bus.withdraw_alive(self.keys.alive(role, ident))
 
     def restart(self, role: str, ident: int = 0) -> Node:
         """Bring a killed node back as a late joiner: created anew (same options), then

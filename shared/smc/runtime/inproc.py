@@ -208,6 +208,12 @@ class InProcBus(Bus):
     def declare_alive(self, key: str) -> None:
         self.sim._set_alive(key, self, True)
 
+    def withdraw_alive(self, key: str) -> None:
+        """The token gone for everyone else while this node runs on (a fault to inject:
+        what a router may do to a token after a link came back)."""
+        if self.sim._alive.get(key) is self:
+            self.sim._set_alive(key, self, False)
+
     def watch_alive(self, keyexpr: str, handler: AliveHandler) -> None:
         self.sim._watchers.append((keyexpr, handler, self))
         for key in sorted(self.sim._alive):
