@@ -104,6 +104,60 @@ def test_kinematic_limits_hold():
     assert acc.max() <= spec.accel_max * 1.01
 
 
+def stalled(clock, start, end):
+    """clock.every as a timer of a process held up from `start` to `end` (mission s): the
+    ticks due meanwhile do not fire; the first fires late, at `end` (smc.runtime's timers
+    skip what they missed)."""
+    every = clock.every
+
+    def late_every(period, callback, **kw):
+        held = []
+
+        def tick():
+            if start < clock.now() < end:
+                if not held:
+                    held.append(clock.call_at(end, callback))
+                return
+            callback()
+        return every(period, tick, **kw)
+    return late_every
+
+
+@pytest.mark.parametrize("missed", [3, 6])
+def test_a_late_simulator_reports_the_ticks_it_missed_one_period_at_a_time(missed):
+    """Held up over `missed` state periods (a loaded machine; at x50 a period is 2 ms of
+    wall time), the simulator flies on to now through each tick it missed and reports them
+    all, stamped a period apart, in time order, sent at least 2 / HEADROOM of a period apart
+    (the router's per-key limit drops samples closer than 1 / HEADROOM), and is on time
+    again within a period, having flown what it would have flown on time (the same true
+    poses); held up beyond CATCH_UP periods, it flies straight on, those states lost (the
+    late tick's own state is sent)."""
+    from smc.runtime.rate_limits import HEADROOM
+    from smc_services.vehicle_sim import CATCH_UP
+
+    sim, vs, ground, gclock, keys, truth, _ = one_vehicle()
+    period = 1.0 / vs.spec.state_rate
+    vs.ctx.clock.every = stalled(vs.ctx.clock, 10.05, 10.05 + missed * period)
+    sent = []
+    ground.subscribe(keys.state(0), VehicleState, lambda k, m: sent.append((gclock.now(), m.t)))
+    sim.run_until(12.0)
+    stamps = np.array([t for _, t in sent if 10.0 <= t <= 12.0 + 1e-9])
+    if missed <= CATCH_UP:
+        assert np.allclose(stamps, 10.0 + period * np.arange(21)), stamps  # every one
+    else:
+        assert len(stamps) == 21 - missed + 1, stamps
+    assert np.all(np.diff([t for _, t in sent]) > 0)  # in time order
+    at = np.array([w for w, _ in sent])
+    assert np.diff(at).min() >= 2 * period / HEADROOM - 1e-9
+    assert all(abs(w - t) < 1e-9 for w, t in sent if w >= 10.05 + (missed + 1) * period)
+    if missed <= CATCH_UP:  # the same flight as on time: the same true poses, bit for bit
+        on_time, _, _, _, _, poses, _ = one_vehicle()
+        on_time.run_until(12.0)
+        def flight(ps):
+            return [(round(p.t, 9), p.x, p.y, p.z) for p in ps]
+        assert flight(truth) == flight(poses)
+
+
 @pytest.fixture(scope="module")
 def bimodal2():
     return Mission.from_scenario(scenario.load("bimodal"), vehicles=2, duration=120.0)

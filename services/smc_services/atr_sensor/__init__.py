@@ -56,8 +56,8 @@ class AtrSensor(Service):
                 LOOK_HISTORY * self.spec.look_rate) * (self.spec.repeats + 1))
         ctx.bus.subscribe(ctx.keys.truth(ctx.ident), TruePose,
                           self.gated(ctx.gates.state, self.on_pose))
-        ctx.bus.subscribe(ctx.keys.state(ctx.ident), VehicleState,
-                          self.gated(ctx.gates.state, self.on_estimate))
+        ctx.bus.subscribe(ctx.keys.state(ctx.ident), VehicleState,  # the newest only
+                          self.gated(ctx.gates.state, self.on_estimate), backlog=1)
 
     def start(self) -> None:
         r = self.ctx.restore()

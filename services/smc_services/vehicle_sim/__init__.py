@@ -18,6 +18,12 @@ checkpoints the vehicle (state vector, wind, mode, loiter point, the command in 
 those pending) every CHECKPOINT_PERIOD of mission time, and a restarted one flies on from
 the checkpoint to now under the same autopilot logic (the command in effect to its end,
 then loiter once it is stale) instead of reappearing at its start pose.
+
+Late ticks: a simulator held up for up to CATCH_UP state periods (a loaded machine, a
+mission sped up 50x where a period is 2 ms of wall time) flies through each tick it missed
+and reports it, a period after the one before, in time order, SPACING of a period apart
+(twice the router's per-key limit, smc.runtime.rate_limits, which drops samples closer
+together); held up longer, it flies straight to now and the missed states are lost.
 """
 
 from __future__ import annotations
@@ -30,10 +36,12 @@ import numpy as np
 from smc import autopilot as ap
 from smc import gates
 from smc.messages import TrajectoryCommand, TruePose, VehicleState
-from smc.runtime import checkpoint
+from smc.runtime import checkpoint, rate_limits
 from smc.runtime.service import Context, Service
 
 CHECKPOINT_PERIOD = 1.0  # s of mission time between checkpoints (with a state folder)
+CATCH_UP = 3  # state periods behind that a late simulator still reports one at a time
+SPACING = 2.0 / rate_limits.HEADROOM  # of a period: the least time between two states
 
 
 class VehicleSim(Service):
@@ -72,6 +80,10 @@ class VehicleSim(Service):
         self._truth_key, self._state_key = ctx.keys.truth(i), ctx.keys.state(i)
         self._saved_t = -math.inf
         self._started = False
+        self._period = 1.0 / self.spec.state_rate
+        self._sent = -math.inf  # mission time the last state went out
+        self._outbox: deque = deque()  # (truth, state) waiting for their turn
+        self._draining = False
         ap.fly(s.copy(), 1, 0.01, 0.0, ap.HOLD_VELOCITY, *(self._empty,) * 7, 0.0, 0.0, 0.0,
                0.0, 0.0, 0.0, np.zeros((1, 2)), self.params)  # load the kernel now
         # its own fence, which no command can leave: a command that would is refused (the
@@ -116,8 +128,16 @@ class VehicleSim(Service):
         self.last_rx = now
 
     def tick(self) -> None:
-        self._advance(self.ctx.clock.now())
-        self._publish()
+        period, now = self._period, self.ctx.clock.now()
+        if 1.5 * period < now - self.t <= (CATCH_UP + 1) * period:  # ticks missed
+            t = self.t + period  # each of them, a period after the last
+            while t <= now + 1e-9:
+                self._advance(t)
+                self._publish()
+                t += period
+        else:
+            self._advance(now)
+            self._publish()
         self.report_health()
         if self.t - self._saved_t >= CHECKPOINT_PERIOD:
             self._checkpoint()
@@ -232,6 +252,31 @@ class VehicleSim(Service):
         return mode
 
     def _publish(self) -> None:
+        """The vehicle's true pose and estimated state now: sent at once, or after those
+        still waiting, no two within SPACING of a period."""
+        pair = self._messages()
+        now = self.ctx.clock.now()
+        if not self._outbox and now - self._sent >= SPACING * self._period:
+            self._send(pair, now)
+            return
+        self._outbox.append(pair)
+        if not self._draining:
+            self._draining = True
+            self.ctx.clock.call_at(max(now, self._sent + SPACING * self._period), self._drain)
+
+    def _drain(self) -> None:
+        now = self.ctx.clock.now()
+        self._send(self._outbox.popleft(), now)
+        self._draining = bool(self._outbox)
+        if self._draining:
+            self.ctx.clock.call_at(now + SPACING * self._period, self._drain)
+
+    def _send(self, pair, now: float) -> None:
+        self._sent = now
+        self.ctx.bus.publish(self._truth_key, pair[0])
+        self.ctx.bus.publish(self._state_key, pair[1])
+
+    def _messages(self) -> tuple[TruePose, VehicleState]:
         s, spec, i, t = self.state.tolist(), self.spec, self.ctx.ident, float(self.t)
         vgx = s[ap.VX] + self.wind[0] + s[ap.GX]
         vgy = s[ap.VY] + self.wind[1] + s[ap.GY]
@@ -241,18 +286,16 @@ class VehicleSim(Service):
         if self.mode == "landed":
             speed = turn = 0.0
         heading = math.remainder(s[ap.HEADING], math.tau)
-        bus = self.ctx.bus
-        bus.publish(self._truth_key, TruePose(vehicle=i, t=t, x=s[ap.X], y=s[ap.Y], z=s[ap.Z],
-                                            heading=heading, speed=speed, turn_rate=turn))
+        truth = TruePose(vehicle=i, t=t, x=s[ap.X], y=s[ap.Y], z=s[ap.Z], heading=heading,
+                         speed=speed, turn_rate=turn)
         n = self.rng.standard_normal(5).tolist()
-        bus.publish(self._state_key, VehicleState(
+        return truth, VehicleState(
             vehicle=i, t=t,
             x=s[ap.X] + spec.noise_position * n[0], y=s[ap.Y] + spec.noise_position * n[1],
             z=s[ap.Z] + spec.noise_position * n[2],
             heading=math.remainder(heading + spec.noise_heading * n[3], math.tau),
             speed=max(0.0, speed + spec.noise_velocity * n[4]), turn_rate=turn, vz=s[ap.VZ],
-            mode=self.mode))
-
+            mode=self.mode)
 
     def _inside(self, x: float, y: float) -> tuple[float, float]:
         """Where to loiter from (x, y): there, or if that is too near the fence or beyond
