@@ -251,6 +251,24 @@ def test_a_stale_command_becomes_a_hold_inside_the_fence_and_the_end_returns_hom
     assert len(link.setpoints()) == n  # no more setpoints once returning
 
 
+def test_the_mission_is_not_over_for_the_bridge_until_the_return_is_answered(rig):
+    """The node ends a service once it is `finished`: an engaged bridge is not until it has
+    asked for RTL and the autopilot has answered (CI once saw a bridge stop at the end
+    before its next tick sent RTL, leaving its vehicle in OFFBOARD)."""
+    sim, b, link, run, *_ = rig
+    assert b.finished()  # never flew: nothing to do at the end
+    telemetry(link, armed=True, custom=PX4_OFFBOARD)
+    run(5.0)
+    assert b.phase == "engaged" and not b.finished()
+    run(b.ctx.end + 0.5)
+    assert link.commands()[-1] == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH
+    assert not b.finished()  # asked, not answered
+    link.feed(mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                                                  mavlink.MAV_RESULT_ACCEPTED))
+    run(b.ctx.end + 1.0)
+    assert b.finished()
+
+
 def test_untrusted_input_is_ignored_and_refusals_counted(rig):
     sim, b, link, run, states, *_ = rig
     telemetry(link)

@@ -23,7 +23,8 @@ a GPS fix, the battery, the vehicle fence uploaded as the autopilot's own geofen
 accepted: fence.py), then setpoints streamed for stream_before_engage (> 1 s) before
 OFFBOARD (GUIDED) is asked for and the vehicle armed; while the command is fresh its
 trajectory is streamed, a stale one turns into a hold setpoint inside the vehicle fence;
-the mission's end asks for MAV_CMD_NAV_RETURN_TO_LAUNCH. Every COMMAND_ACK is logged; a
+the mission's end asks for MAV_CMD_NAV_RETURN_TO_LAUNCH, and the bridge is done with the
+mission only once the autopilot has answered it (`finished`). Every COMMAND_ACK is logged; a
 refusal is counted (Health, so the run warns). If the link goes quiet the autopilot's own
 failsafe acts (PX4: COM_OF_LOSS_T, COM_OBL_RC_ACT; ArduPilot: GUID_TIMEOUT).
 """
@@ -80,6 +81,7 @@ class AutopilotBridge(Service):
         self._local_at = -math.inf  # wall time of the last LOCAL_POSITION_NED
         self.attitude: tuple[float, float] = (0.0, 0.0)  # yaw, yaw rate (NED)
         self.phase = "preflight"  # -> streaming -> engaged -> returning
+        self._rtl_answered = False  # the autopilot acknowledged the return to launch
         self.stream_since: float | None = None
         self._said_preflight = ""
         self._since: float | None = None  # wall time pre-flight checks first failed
@@ -132,6 +134,14 @@ class AutopilotBridge(Service):
                              "arm until one is", self.ctx.ident, timeout,
                              self.preflight(self.wall()))
         return False
+
+    def finished(self) -> bool:
+        """Done with an ended mission once a vehicle that flew was told to return to launch
+        and its autopilot answered (or it never flew): the bridge never leaves an armed
+        vehicle in OFFBOARD with no setpoints (Context.over_by bounds the wait)."""
+        if self.phase == "engaged":
+            return False  # the next tick asks for RTL
+        return self.phase != "returning" or self._rtl_answered
 
     def stop(self) -> None:
         self.link.close()
@@ -323,6 +333,8 @@ class AutopilotBridge(Service):
 
     def _on_command_ack(self, m) -> None:
         name, result = _name(m.command), _result(m.result)
+        if m.command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH and self.phase == "returning":
+            self._rtl_answered = True
         if m.result in ACCEPTED:
             self.ctx.log.info("vehicle %d: %s: %s", self.ctx.ident, name, result)
         else:
