@@ -154,10 +154,10 @@ class Coordinator(Service):
             return
         if alive:
             self.left.pop(i, None)
-        if alive and i not in self.live:
-            self.live.add(i)
-            self.ctx.log.info("vehicle %d joined: now %s", i, sorted(self.live))
-        elif not alive and i in self.live:
+            if i not in self.live:
+                self.live.add(i)
+                self.ctx.log.info("vehicle %d joined: now %s", i, sorted(self.live))
+        elif i in self.live:
             self.live.discard(i)
             self.left[i] = self.ctx.clock.now()
             self.latest.pop(i, None)

@@ -97,14 +97,14 @@ class VehicleSim(Service):
     def start(self) -> None:
         self._started = True
         if self._restore():  # fly on from the checkpoint to now, a state period at a time
-            period, now = 1.0 / self.spec.state_rate, self.ctx.clock.now()
+            period, now = self._period, self.ctx.clock.now()
             while self.t < now - period:
                 self._advance(self.t + period)
             self.tick()
         else:
             self.t = self.ctx.clock.now()
             self._publish()
-        self.ctx.clock.every(1.0 / self.spec.state_rate, self.tick)
+        self.ctx.clock.every(self._period, self.tick)
 
     def finished(self) -> bool:
         """Done with an ended mission once the vehicle has landed."""
