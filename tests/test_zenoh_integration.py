@@ -145,7 +145,7 @@ def test_the_gates_and_the_fence_hold_against_a_plain_zenoh_peer(mission):
     """A peer that is not ours (the zenoh package alone, msgpack maps built by hand, as
     docs would let anyone) sends a state stamped 9.9e8 s at (-7777, -7777) on vehicle 1's
     key, a command issued at 1e8 and commands that fly vehicle 0 out of the region, from
-    t = 10 s to 25 s. The real processes turn each away at their gate, report it (Health),
+    t = 10 s to 35 s. The real processes turn each away at their gate, report it (Health),
     and both vehicles stay inside their fence and fly the coordinator's commands again."""
     import time
 
@@ -161,12 +161,14 @@ def test_the_gates_and_the_fence_hold_against_a_plain_zenoh_peer(mission):
     enc = msgspec.msgpack.encode
     # paced within the router's per-key rate limit (smc.runtime.rate_limits: a faster
     # peer is cut at the router, tests/test_rate_limits.py), so every forged message
-    # reaches the services and each must be turned away at their gates
-    gap = 2.0 / (SPEED * rate_limits.HEADROOM / mission.scenario.mission.replan_period)
+    # reaches the services and each must be turned away at their gates: 4 limits apart,
+    # since two that reach a router held up for longer than gap - limit (the CPU shared
+    # with busy processes) arrive together and it drops the second
+    gap = 4.0 / (SPEED * rate_limits.HEADROOM / mission.scenario.mission.replan_period)
     with zenoh.open(zenoh.Config.from_json5(
             (mission.launch.client_config).read_text())) as peer:
         t0, sent = time.time(), 0
-        while mission.mission_time() < 25.0 and time.time() - t0 < 30.0:
+        while mission.mission_time() < 35.0 and time.time() - t0 < 30.0:
             now = mission.mission_time()
             ts = [now + 0.1 * i for i in range(51)]
             peer.put(k.state(1), enc({
