@@ -83,3 +83,34 @@ def test_scene_lengths_are_metres(mission):
     (_, tf), (_, poses) = Scene(view).poses(0)
     p = decode(poses).poses[0].position
     assert (p.x, p.y, p.z) == pytest.approx((30.48, 15.24, 9.144))  # ft -> m
+
+
+def test_a_scene_drawn_again_and_again_is_what_a_fresh_scene_draws(mission):
+    """The vehicles' scene keeps the points it drew (trails, footprints, commands): after
+    every update it must still be, byte for byte, what a scene drawing the view for the
+    first time draws; the trail is the view's, in metres, oldest first."""
+    from smc.messages import Look, TrajectoryCommand
+
+    view = MissionView(mission)
+    drawn = Scene(view)
+    for k in range(400):  # 40 s: the trail (90 s) grows, looks (6 kept) roll over
+        t = 0.1 * k
+        for i in range(2):
+            view.update(KEYS.state(i), _state(i, t, 100.0 + t + 5 * i, 50.0 + 0.5 * t))
+        if k % 13 == 0:
+            view.update(KEYS.look(1), Look(vehicle=1, seq=k, t=t, x=60.0 + t, y=40.0,
+                                           radius=20.0))
+        if k % 50 == 0:
+            ts = [t + 0.5 * j for j in range(120)]
+            view.update(KEYS.command(0), TrajectoryCommand(
+                vehicle=0, seq=k, issued=t, t=ts, x=[100.0 + s for s in ts], y=[50.0] * 120,
+                heading=[0.0] * 120, speed=[1.0] * 120, turn_rate=[0.0] * 120, z=30.0))
+        if k % 7 == 0:
+            (_, a), = drawn.vehicles(0)
+            (_, b), = Scene(view).vehicles(0)
+            assert a.encode() == b.encode()
+    (_, update), = drawn.vehicles(0)
+    trail = decode(update).entities[0].lines[0].points
+    assert len(trail) == len(view.vehicles[0].trail) == 40
+    want = np.array([(x, y, z) for _, x, y, z in view.vehicles[0].trail]) * 0.3048  # ft
+    assert np.allclose([(p.x, p.y, p.z) for p in trail], want)

@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.special import chndtr
 
 from smc import sprt
 from smc.footprints import posterior_moments
@@ -152,6 +151,8 @@ class Track:
 def coverage_probability(mean, P, cx: float, cy: float, radius: float) -> float:
     """P(|target - c| <= R) for a target ~ N(mean, P), with P taken as isotropic
     (sigma^2 = tr(P) / 2): a non-central chi-square with 2 degrees of freedom."""
+    from scipy.special import chndtr  # at the first track: scipy.special is 0.1 s to import
+
     s2 = max(float(np.trace(P)) / 2.0, 1e-12)
     d2 = (mean[0] - cx) ** 2 + (mean[1] - cy) ** 2
     return float(chndtr(radius * radius / s2, 2.0, d2 / s2))

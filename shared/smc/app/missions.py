@@ -103,7 +103,6 @@ def _sim_services(mission, out: Path, bar, live: int | None, speed: float | None
                   figures: bool, timings: dict) -> dict:
     """The services in one process; `live`: with a viewer on that port, paced to `speed`
     (default real time) for it to be watched. `timings` gets the seconds of each phase."""
-    from smc.app.export import write_outputs
     from smc.app.simulated import build, freeze_gc
 
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
@@ -120,6 +119,8 @@ def _sim_services(mission, out: Path, bar, live: int | None, speed: float | None
                  step=10.0 if live is None and speed is None else 0.5)
     sm.stop()
     timings["loop"], t0 = time.perf_counter() - t0, time.perf_counter()
+    from smc.app.export import write_outputs  # after the loop: its imports are not start-up
+
     title = f"{mission.scenario.name}: {mission.n_vehicles} x {mission.model.label}, " \
             f"{mission.duration:g} s (sim)"
     summary = write_outputs(sm.sink.messages, mission, out, title=title, figures=figures)

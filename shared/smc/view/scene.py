@@ -12,6 +12,7 @@ vehicle (x forward, its heading). The topics and their schemas are `TOPICS`, in 
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 from foxglove import messages as fg
@@ -95,6 +96,10 @@ class Scene:
 
     def __init__(self, view: MissionView):
         self.view = view
+        # what is drawn again unchanged, kept as Foxglove points (building them was most of
+        # a scene's cost): each vehicle's trail, each footprint's and command's outline
+        self._trails: dict[int, tuple[float, deque]] = {}
+        self._outlines: dict[tuple, list[fg.Point3]] = {}
         m = view.mission
         self.s = metres_per(m.scenario.region.units)  # metres per mission length unit
         self.size = m.region.scale * self.s  # metres: sizes drawn relative to the region
@@ -110,8 +115,7 @@ class Scene:
 
     def _loop(self, xy, color: fg.Color, z: float = 0.0, thickness: float = 2.0,
               kind=fg.LinePrimitiveLineType.LineLoop) -> fg.LinePrimitive:
-        return fg.LinePrimitive(type=kind, pose=pose(0, 0, 0), thickness=thickness,
-                                scale_invariant=True, points=self._points(xy, z), color=color)
+        return self._line(self._points(xy, z), color, thickness, kind)
 
     def _circle(self, x: float, y: float, r: float, n: int = 24) -> np.ndarray:
         a = np.linspace(0, 2 * np.pi, n, endpoint=False)
@@ -169,27 +173,69 @@ class Scene:
                                   head_length=0.5 * L, head_diameter=0.6 * L, color=colour(i))
         lines = []
         if len(v.trail) > 1:
-            lines.append(fg.LinePrimitive(
-                type=fg.LinePrimitiveLineType.LineStrip, pose=pose(0, 0, 0), thickness=2,
-                scale_invariant=True, color=colour(i, 0.8),
-                points=[fg.Point3(x=x * s, y=y * s, z=z * s) for _, x, y, z in v.trail]))
+            lines.append(self._line(self._trail(i, v.trail), colour(i, 0.8), 2,
+                                    fg.LinePrimitiveLineType.LineStrip))
         cmd = v.command
         if cmd is not None:  # eq. 33, at most COMMAND_POINTS of it
-            every = max(1, len(cmd.t) // COMMAND_POINTS)
-            xy = list(zip(cmd.x[::every], cmd.y[::every], strict=True))
-            xy.append((cmd.x[-1], cmd.y[-1]))
-            lines.append(self._loop(xy, colour(i, 0.5), cmd.z * s,
-                                    thickness=1, kind=fg.LinePrimitiveLineType.LineStrip))
+            lines.append(self._line(self._outline(("command", i, cmd.seq, cmd.issued),
+                                                  lambda: self._command_xy(cmd), cmd.z * s),
+                                    colour(i, 0.5), 1, fg.LinePrimitiveLineType.LineStrip))
+        shown = []
         for k, look in enumerate(v.looks):  # the newest footprint bright, older ones faint
             newest = k == len(v.looks) - 1
-            lines.append(self._loop(self._circle(look.x, look.y, look.radius),
-                                    colour(i, 0.9 if newest else 0.25), 0.05,
-                                    thickness=2 if newest else 1))
+            key = ("look", i, look.seq, look.t, look.x, look.y, look.radius)
+            shown.append(key)
+            lines.append(self._line(self._outline(
+                key, lambda lk=look: self._circle(lk.x, lk.y, lk.radius), 0.05),
+                colour(i, 0.9 if newest else 0.25), 2 if newest else 1))
+        self._forget(i, shown)
         label = fg.TextPrimitive(
             pose=pose(st.x * s, st.y * s, st.z * s + 0.8 * L), billboard=True, font_size=14,
             scale_invariant=True, color=WHITE, text=f"{i} {st.mode} z={st.z:.0f}")
         return self._entity(ns, f"vehicle/{i}", arrows=[arrow], lines=lines, texts=[label],
                             metadata=[fg.KeyValuePair(key="radius", value=f"{radius:g}")])
+
+    def _line(self, points: list[fg.Point3], color: fg.Color, thickness: float,
+              kind=fg.LinePrimitiveLineType.LineLoop) -> fg.LinePrimitive:
+        return fg.LinePrimitive(type=kind, pose=pose(0, 0, 0), thickness=thickness,
+                                scale_invariant=True, points=points, color=color)
+
+    def _trail(self, i: int, trail: deque) -> list[fg.Point3]:
+        """The trail's points: those drawn before, and the ones added since."""
+        last, points = self._trails.get(i, (-math.inf, None))
+        if points is None or points.maxlen != trail.maxlen:
+            points = deque(maxlen=trail.maxlen)
+        s, new = self.s, []
+        for t, x, y, z in reversed(trail):
+            if t <= last:
+                break
+            new.append(fg.Point3(x=x * s, y=y * s, z=z * s))
+        points.extend(reversed(new))
+        self._trails[i] = (trail[-1][0], points)
+        return list(points)
+
+    def _outline(self, key: tuple, xy, z: float) -> list[fg.Point3]:
+        """The points of an outline that does not change (a look's footprint, a command),
+        made at its first drawing."""
+        points = self._outlines.get(key)
+        if points is None:
+            points = self._outlines[key] = self._points(xy(), z)
+        return points
+
+    def _forget(self, i: int, looks: list[tuple]) -> None:
+        """Outlines of vehicle i no longer drawn: footprints not in `looks`, older
+        commands than its newest."""
+        cmd = self.view.vehicles[i].command
+        keep = set(looks) | ({("command", i, cmd.seq, cmd.issued)} if cmd else set())
+        for key in [k for k in self._outlines if k[1] == i and k not in keep]:
+            del self._outlines[key]
+
+    @staticmethod
+    def _command_xy(cmd) -> list[tuple[float, float]]:
+        every = max(1, len(cmd.t) // COMMAND_POINTS)
+        xy = list(zip(cmd.x[::every], cmd.y[::every], strict=True))
+        xy.append((cmd.x[-1], cmd.y[-1]))
+        return xy
 
     def _enu_transform(self, ns: int) -> fg.FrameTransform:
         rot = math.radians(self.view.mission.scenario.region.rotation)
