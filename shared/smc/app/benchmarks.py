@@ -7,10 +7,12 @@ asserts, the figures are for people and for the closing notes of issues.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
 
+from smc.app import machine
 from smc.basis import Basis
 from smc.coverage import CoverageState
 from smc.domain import Region
@@ -121,10 +123,11 @@ def run_rtf(vehicles: int = 4, duration: float = 600.0, speed: float = 50.0,
     from smc_services.recorder.mcap_log import read_mcap
 
     with TemporaryDirectory() as d:
-        t0 = time.perf_counter()
+        t0, stolen0 = time.perf_counter(), machine.stolen()
         launch = launcher.run(scenario.load("bimodal"), Path(d), vehicles=vehicles,
                               speed=speed, duration=duration, mission="bench", live=live)
         wall = time.perf_counter() - t0
+        stolen = (machine.stolen() - stolen0) / wall / os.cpu_count()
         sc, messages = read_mcap(launch.mcap)
     tracks, commands, status = collect(messages)
     states = min(len(a) for a in tracks.by_vehicle.values()) if tracks.by_vehicle else 0
@@ -133,7 +136,8 @@ def run_rtf(vehicles: int = 4, duration: float = 600.0, speed: float = 50.0,
     return {"wall": wall, "rtf_total": duration / wall, "mission_wall": duration / speed,
             "replans": status[-1].replans if status else 0,
             "replans_expected": int(duration), "states": states,
-            "states_expected": int(duration * 10) + 1, "tracking_p99": p99}
+            "states_expected": int(duration * 10) + 1, "tracking_p99": p99,
+            "stolen": stolen}
 
 
 def restarts(speed: float = 20.0) -> dict:
@@ -324,14 +328,17 @@ def main(argv: list[str] | None = None) -> int:
     from smc.app.fleet_bench import report as fleet_hosts
 
     fleet_hosts()  # --per-host against a process per vehicle (smc.app.fleet_bench)
-    from smc.app.live_bench import live_cost
+    from smc.app.live_bench import cost_line, live_cost
 
-    for r in live_cost(10.0) + live_cost(20.0, pairs=2):  # x20 saturates the 2 cores
-        print(f"smc run at x{r['speed']:g}, {r['how']}: replans {r['replans']}/"
-              f"{r['replans_expected']}, states per vehicle {r['states']}/"
-              f"{r['states_expected']}, tracking p99 {r['tracking_p99']:.2f} ft, "
-              f"{r['wall']:.1f} s wall" + (f"; the client got {r['frames']} messages "
-                                           f"({r['mb']:.1f} MB)" if "frames" in r else ""))
+    for rows in (live_cost(10.0), live_cost(20.0, pairs=2)):  # x20 saturates the 2 cores
+        for r in rows:
+            print(f"smc run at x{r['speed']:g}, {r['how']}: replans {r['replans']}/"
+                  f"{r['replans_expected']}, states per vehicle {r['states']}/"
+                  f"{r['states_expected']}, tracking p99 {r['tracking_p99']:.2f} ft, "
+                  f"{r['wall']:.1f} s wall, the host took {100 * r['stolen']:.0f} % of the "
+                  "cores" + (f"; the client got {r['frames']} messages "
+                             f"({r['mb']:.1f} MB)" if "frames" in r else ""))
+        print(cost_line(rows))
     r = restarts()
     print("restart over Zenoh (search, 2 vehicles, x20; SIGKILL, respawn 1 s later): "
           "respawn to alive " + ", ".join(f"{n} {s:.2f} s" for n, s in r["rejoin"].items())

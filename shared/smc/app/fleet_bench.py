@@ -5,7 +5,8 @@ over Zenoh kept (issue 17: 32 vehicles at x1 and 4 at x50 with >= 99 % of both).
     python -m smc.app.fleet_bench [--quick]
 
 Each line says the CPU time the run took and how many cores other work on the machine
-kept busy meanwhile (the machines are shared), and the load average before it; the
+kept busy meanwhile (the machines are shared), the share of the cores the hypervisor took
+(smc.app.machine), and the load average before it; the
 4-vehicle runs go A B B A so that a change of load weighs on both alike. Nothing asserts:
 the figures are for people.
 """
@@ -15,10 +16,11 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import resource
 import time
 from pathlib import Path
 from tempfile import TemporaryDirectory
+
+from smc.app import machine
 
 GOAL = 0.99  # of the states and the replans due
 
@@ -35,14 +37,16 @@ def kept(vehicles: int, speed: float, duration: float, per_host: int = 1,
     from smc.launch import launcher
     from smc_services.recorder.mcap_log import read_mcap
 
-    load, busy0, mine0 = os.getloadavg()[0], _busy(), _mine()
+    load, busy0, mine0, stolen0 = (os.getloadavg()[0], machine.busy(), machine.mine(),
+                                  machine.stolen())
     with TemporaryDirectory() as d:
         t0 = time.perf_counter()
         launch = launcher.run(scenarios.load(scenario), Path(d), vehicles=vehicles,
                               speed=speed, duration=duration, mission="fleet-bench",
                               per_host=per_host)
         wall = time.perf_counter() - t0
-        cpu, busy = _mine() - mine0, _busy() - busy0
+        cpu, busy = machine.mine() - mine0, machine.busy() - busy0
+        took = machine.stolen() - stolen0
         processes = len(launch.procs)
         sc, messages = read_mcap(launch.mcap)
     tracks, commands, status = collect(messages)
@@ -52,6 +56,7 @@ def kept(vehicles: int, speed: float, duration: float, per_host: int = 1,
     return {"vehicles": vehicles, "speed": speed, "per_host": per_host, "wall": wall,
             "processes": processes, "load": load, "cpu": cpu,
             "others": max(0.0, busy - cpu) / wall if busy == busy else math.nan,
+            "stolen": took / wall / os.cpu_count(),
             "replans": status[-1].replans if status else 0,
             "replans_due": int(duration / sc.mission.replan_period),
             "states": min(per_vehicle), "states_due": int(duration * sc.vehicle_sim.state_rate)
@@ -69,7 +74,8 @@ def line(r: dict) -> str:
             f"states {r['states']}/{r['states_due']} ({100 * st:.1f} %, fewest of any "
             f"vehicle), tracking p99 {r['tracking_p99']:.2f} ft, {r['wall']:.0f} s wall, "
             f"{r['cpu']:.0f} CPU s; other work on the machine meanwhile "
-            f"{r['others']:.2f} cores (load {r['load']:.1f} before); goal {100 * GOAL:g} %: "
+            f"{r['others']:.2f} cores, the host took {100 * r['stolen']:.0f} % of them "
+            f"(load {r['load']:.1f} before); goal {100 * GOAL:g} %: "
             f"{met}")
 
 
@@ -89,22 +95,6 @@ def report(quick: bool = False) -> list[dict]:
         results.append(kept(32, 1.0, 60.0 if quick else 120.0, per_host))
         print(line(results[-1]), flush=True)
     return results
-
-
-def _mine() -> float:
-    """CPU seconds of this process and its children that have exited (the run's)."""
-    me, kids = (resource.getrusage(w) for w in (resource.RUSAGE_SELF,
-                                                 resource.RUSAGE_CHILDREN))
-    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
-
-
-def _busy() -> float:
-    """CPU seconds the whole machine has been busy (Linux /proc/stat; NaN elsewhere)."""
-    try:
-        ticks = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
-    except (OSError, ValueError):
-        return math.nan
-    return (sum(ticks[:8]) - ticks[3] - ticks[4]) / os.sysconf("SC_CLK_TCK")  # not idle
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -39,6 +39,24 @@ def live_cost(speed: float = 20.0, vehicles: int = 4, duration: float = 600.0,
     return rows
 
 
+def cost_line(rows: list[dict]) -> str:
+    """What the view cost, from live_cost's rows at one speed: the states kept with it
+    minus without, pair by pair (each pair's two runs back to back), with the share of the
+    cores the host took in each run of the pair (a starved run loses states whatever it
+    runs: smc.app.machine), against the spread of the runs without it."""
+    pairs = [rows[k:k + 2] for k in range(0, len(rows) - 1, 2)]
+    said = []
+    for p in pairs:
+        live, bare = (next(r for r in p if ("frames" in r) == w) for w in (True, False))
+        d = live["states"] - bare["states"]
+        said.append(f"{d:+d} ({100 * d / live['states_expected']:+.1f} %; host took "
+                    f"{100 * bare['stolen']:.0f} / {100 * live['stolen']:.0f} %)")
+    bare = [r["states"] for r in rows if "frames" not in r]
+    return (f"live view at x{rows[0]['speed']:g}: states kept with it minus without, pair "
+            f"by pair: {', '.join(said)}; the runs without it spread over "
+            f"{max(bare) - min(bare)} states")
+
+
 class _Client:
     """A process that subscribes to every channel the server advertises and counts what
     comes, under SCHED_IDLE (Foxglove, elsewhere)."""
