@@ -124,7 +124,8 @@ def test_scene_grids_and_status_decode(live):
     ids = {e.id for e in scene.entities}
     assert {"vehicle/0", "vehicle/1"} <= ids
     v0 = next(e for e in scene.entities if e.id == "vehicle/0")
-    assert v0.arrows and v0.texts and len(v0.lines) >= 2  # trail, command, footprints
+    assert v0.arrows and v0.texts and len(v0.lines) >= 2  # trail, command
+    assert v0.cylinders  # the camera footprints
     _, region = got.of("/scene/region")[-1]
     assert {"region", "fence"} <= {e.id for e in region.entities}
     nx, ny = mission.grid.shape

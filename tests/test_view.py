@@ -86,7 +86,7 @@ def test_scene_lengths_are_metres(mission):
 
 
 def test_a_scene_drawn_again_and_again_is_what_a_fresh_scene_draws(mission):
-    """The vehicles' scene keeps the points it drew (trails, footprints, commands): after
+    """The vehicles' scene keeps the points it drew (trails, commands): after
     every update it must still be, byte for byte, what a scene drawing the view for the
     first time draws; the trail is the view's, in metres, oldest first."""
     from smc.messages import Look, TrajectoryCommand

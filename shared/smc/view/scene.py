@@ -55,6 +55,7 @@ STATUS_SCHEMA = {
 }
 
 COMMAND_POINTS = 40  # of a drawn command
+FOOTPRINT_THICKNESS = 0.1  # m: a camera footprint drawn as a flat disc on the ground
 
 GREY = fg.Color(r=0.6, g=0.6, b=0.6, a=0.9)
 RED = fg.Color(r=0.9, g=0.15, b=0.1, a=1.0)
@@ -97,9 +98,9 @@ class Scene:
     def __init__(self, view: MissionView):
         self.view = view
         # what is drawn again unchanged, kept as Foxglove points (building them was most of
-        # a scene's cost): each vehicle's trail, each footprint's and command's outline
+        # a scene's cost): each vehicle's trail and its command
         self._trails: dict[int, tuple[float, deque]] = {}
-        self._outlines: dict[tuple, list[fg.Point3]] = {}
+        self._commands: dict[int, tuple[tuple, list[fg.Point3]]] = {}
         m = view.mission
         self.s = metres_per(m.scenario.region.units)  # metres per mission length unit
         self.size = m.region.scale * self.s  # metres: sizes drawn relative to the region
@@ -175,24 +176,21 @@ class Scene:
         if len(v.trail) > 1:
             lines.append(self._line(self._trail(i, v.trail), colour(i, 0.8), 2,
                                     fg.LinePrimitiveLineType.LineStrip))
-        cmd = v.command
-        if cmd is not None:  # eq. 33, at most COMMAND_POINTS of it
-            lines.append(self._line(self._outline(("command", i, cmd.seq, cmd.issued),
-                                                  lambda: self._command_xy(cmd), cmd.z * s),
-                                    colour(i, 0.5), 1, fg.LinePrimitiveLineType.LineStrip))
-        shown = []
-        for k, look in enumerate(v.looks):  # the newest footprint bright, older ones faint
-            newest = k == len(v.looks) - 1
-            key = ("look", i, look.seq, look.t, look.x, look.y, look.radius)
-            shown.append(key)
-            lines.append(self._line(self._outline(
-                key, lambda lk=look: self._circle(lk.x, lk.y, lk.radius), 0.05),
-                colour(i, 0.9 if newest else 0.25), 2 if newest else 1))
-        self._forget(i, shown)
+        if v.command is not None:  # eq. 33, at most COMMAND_POINTS of it
+            lines.append(self._line(self._command(i, v.command), colour(i, 0.5), 1,
+                                    fg.LinePrimitiveLineType.LineStrip))
+        # the camera's footprints as flat discs, the newest bright, older ones faint
+        discs = [fg.CylinderPrimitive(
+            pose=pose(look.x * s, look.y * s, 0.5 * FOOTPRINT_THICKNESS),
+            size=fg.Vector3(x=2 * look.radius * s, y=2 * look.radius * s,
+                            z=FOOTPRINT_THICKNESS), bottom_scale=1.0, top_scale=1.0,
+            color=colour(i, 0.45 if k == len(v.looks) - 1 else 0.12))
+            for k, look in enumerate(v.looks)]
         label = fg.TextPrimitive(
             pose=pose(st.x * s, st.y * s, st.z * s + 0.8 * L), billboard=True, font_size=14,
             scale_invariant=True, color=WHITE, text=f"{i} {st.mode} z={st.z:.0f}")
-        return self._entity(ns, f"vehicle/{i}", arrows=[arrow], lines=lines, texts=[label],
+        return self._entity(ns, f"vehicle/{i}", arrows=[arrow], lines=lines,
+                            cylinders=discs, texts=[label],
                             metadata=[fg.KeyValuePair(key="radius", value=f"{radius:g}")])
 
     def _line(self, points: list[fg.Point3], color: fg.Color, thickness: float,
@@ -214,21 +212,14 @@ class Scene:
         self._trails[i] = (trail[-1][0], points)
         return list(points)
 
-    def _outline(self, key: tuple, xy, z: float) -> list[fg.Point3]:
-        """The points of an outline that does not change (a look's footprint, a command),
-        made at its first drawing."""
-        points = self._outlines.get(key)
-        if points is None:
-            points = self._outlines[key] = self._points(xy(), z)
-        return points
-
-    def _forget(self, i: int, looks: list[tuple]) -> None:
-        """Outlines of vehicle i no longer drawn: footprints not in `looks`, older
-        commands than its newest."""
-        cmd = self.view.vehicles[i].command
-        keep = set(looks) | ({("command", i, cmd.seq, cmd.issued)} if cmd else set())
-        for key in [k for k in self._outlines if k[1] == i and k not in keep]:
-            del self._outlines[key]
+    def _command(self, i: int, cmd) -> list[fg.Point3]:
+        """The points of vehicle i's command, made once per command."""
+        key = (cmd.seq, cmd.issued)
+        drawn = self._commands.get(i)
+        if drawn is None or drawn[0] != key:
+            drawn = self._commands[i] = (key, self._points(self._command_xy(cmd),
+                                                           cmd.z * self.s))
+        return drawn[1]
 
     @staticmethod
     def _command_xy(cmd) -> list[tuple[float, float]]:
