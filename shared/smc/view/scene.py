@@ -118,10 +118,6 @@ class Scene:
               kind=fg.LinePrimitiveLineType.LineLoop) -> fg.LinePrimitive:
         return self._line(self._points(xy, z), color, thickness, kind)
 
-    def _circle(self, x: float, y: float, r: float, n: int = 24) -> np.ndarray:
-        a = np.linspace(0, 2 * np.pi, n, endpoint=False)
-        return np.column_stack([x + r * np.cos(a), y + r * np.sin(a)])
-
     def _entity(self, ns: int, ident: str, **primitives) -> fg.SceneEntity:
         return fg.SceneEntity(timestamp=stamp(ns), frame_id=MISSION_FRAME, id=ident,
                               **primitives)
