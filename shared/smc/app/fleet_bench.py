@@ -6,9 +6,8 @@ over Zenoh kept (issue 17: 32 vehicles at x1 and 4 at x50 with >= 99 % of both).
 
 Each line says the CPU time the run took and how many cores other work on the machine
 kept busy meanwhile (the machines are shared), the share of the cores the hypervisor took
-(smc.app.machine), and the load average before it; the
-4-vehicle runs go A B B A so that a change of load weighs on both alike. Nothing asserts:
-the figures are for people.
+(smc.app.machine), and the load average before it; the 4-vehicle runs go A B B A so that
+a change of load weighs on both alike. Nothing asserts: the figures are for people.
 """
 
 from __future__ import annotations

@@ -197,7 +197,7 @@ class Scene:
     def _trail(self, i: int, trail: deque) -> list[fg.Point3]:
         """The trail's points: those drawn before, and the ones added since."""
         last, points = self._trails.get(i, (-math.inf, None))
-        if points is None or points.maxlen != trail.maxlen:
+        if points is None:
             points = deque(maxlen=trail.maxlen)
         s, new = self.s, []
         for t, x, y, z in reversed(trail):
