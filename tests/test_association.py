@@ -268,3 +268,35 @@ def test_tracks_that_may_be_one_target_keep_a_weight_until_the_looks_decide():
     assert w.tolist() == pytest.approx([0.5, 0.5])
     decided = {a.ident: -tr.cfg.ln_a - 1, b.ident: -tr.cfg.ln_a - 1}
     assert weights([a, b], th, decided, tr.cfg.ln_a).tolist() == [0.0, 0.0]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_a_track_confirmed_on_false_alarms_is_refuted_by_the_looks_that_follow(seed):
+    """Three false alarms near one place confirm a track (two detections after the one
+    that made it: 2 x 4.2 > ln A = 6.9). Looks over that place then see nothing: the track
+    is retracted at the first look after which all its looks' LLRs sum to -ln A or less,
+    and not before. A real target (p_d = 0.7) looked at as long stays confirmed."""
+    rng = np.random.default_rng(seed)
+    place = np.array([100.0, 100.0])
+    tr = tracker_for(scenario.load("search"))
+    for _ in range(3):
+        z = place + rng.normal(0, 3.0, 2)
+        tr.process_look(100.0, 100.0, 25.0, [(float(z[0]), float(z[1]), False)])
+    (t,) = tr.tracks
+    assert t.status == CONFIRMED
+    for k in range(200):
+        c = place + rng.uniform(-10, 10, 2)
+        before = sum(v for _, v in t.evidence.values())
+        tr.process_look(float(c[0]), float(c[1]), 25.0, [])
+        after = sum(v for _, v in t.evidence.values())
+        assert after < before  # a miss is evidence against
+        if t.status == REJECTED:
+            break
+        assert after > -tr.cfg.ln_a, k
+    assert t.status == REJECTED and after <= -tr.cfg.ln_a and tr.refuted == 1
+    assert t.weight == 0.0 and tr.state_dict()["refuted"] == 1
+
+    real = tracker_for(scenario.load("search"))
+    looks_over(real, [(100.0, 100.0)], np.random.default_rng(seed), 200)
+    confirmed = [t for t in real.tracks if t.status == CONFIRMED]
+    assert len(confirmed) == 1 and real.refuted == 0

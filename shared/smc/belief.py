@@ -10,8 +10,9 @@ track, and Wald's alpha would not hold). Two tracks that are statistically one t
 that the looks covering both do not say are two, are merged into one, their evidence
 combined; while the looks have not decided, both keep a weight, so that the vehicles come
 back. A track between two targets that took detections of each is retracted once the
-tracks of those targets explain its detections (smc.phantoms). A target is shown as one
-track.
+tracks of those targets explain its detections (smc.phantoms), and a confirmed track once
+all its looks, counted together, say no target by the confirmation's odds (refuted). A
+target is shown as one track.
 """
 
 from __future__ import annotations
@@ -96,6 +97,7 @@ class Tracker:
     _looks: int = 0  # looks without an identity of their own, numbered here
     merges: int = 0
     phantoms: int = 0  # tracks retracted as no target of their own (smc.phantoms)
+    refuted: int = 0  # confirmed tracks retracted on all their looks (_retract_refuted)
 
     def state_dict(self) -> dict:
         """Everything the tracks are, as plain values and arrays (a checkpoint)."""
@@ -107,7 +109,7 @@ class Tracker:
              "seen": [list(r) for r in t.seen],
              "located": None if t.located is None else [t.located[0], t.located[1]]}
             for t in self.tracks], "looks": self._looks, "merges": self.merges,
-            "phantoms": self.phantoms}
+            "phantoms": self.phantoms, "refuted": self.refuted}
 
     def load_state_dict(self, d: dict) -> None:
         """The tracks of a state_dict back (ValueError, KeyError or TypeError if it is
@@ -141,6 +143,7 @@ class Tracker:
         self.tracks, self._next = tracks, nxt
         self._looks, self.merges = int(d.get("looks", 0)), int(d.get("merges", 0))
         self.phantoms = int(d.get("phantoms", 0))
+        self.refuted = int(d.get("refuted", 0))
 
     def process_look(self, cx: float, cy: float, radius: float, detections,
                      look: tuple[int, ...] | None = None) -> bool:
@@ -187,6 +190,7 @@ class Tracker:
         if changed:
             self._merge_duplicates()
             self._retract_phantoms()
+            self._retract_refuted()
             doubt = self._doubts()
             for t, w in zip(self.tracks, weights(self.tracks, cfg.thresholds, doubt,
                                                  cfg.ln_a), strict=True):
@@ -241,6 +245,23 @@ class Tracker:
                          len(t.seen), llr)
                 t.status, t.weight = REJECTED, 0.0
                 self.phantoms += 1
+
+    def _retract_refuted(self) -> None:
+        """Retract (reject) every confirmed track whose looks, all counted, now say no
+        target by ln A: sum of their LLRs <= -ln A. Wald's test stopped at the confirmation,
+        but a track goes on recording its looks; one confirmed on a false alarm or two (or
+        on a target's outliers, beside that target's own track) is then looked at again and
+        again and seen nothing: shown to the operator, it would be a false target."""
+        for t in self.tracks:
+            if t.status != CONFIRMED:
+                continue
+            llr = sum(v for _, v in t.evidence.values())
+            if llr <= -self.cfg.ln_a:
+                log.info("track %d is refuted: its %d looks, %d of them detections, give "
+                         "LLR %.1f; retracted", t.ident, len(t.evidence),
+                         sum(d for d, _ in t.evidence.values()), llr)
+                t.status, t.weight = REJECTED, 0.0
+                self.refuted += 1
 
     def _doubts(self) -> dict[int, float]:
         """ident -> minus _two_targets, the log-odds that a live track is another's target,
