@@ -224,6 +224,29 @@ def test_evaluate_search_runs_every_cell_for_each_team_size(tmp_path, monkeypatc
     assert (out / "search_cdf.png").stat().st_size > 5000
 
 
+def test_a_sweep_flies_the_duration_it_is_given(tmp_path):
+    """`--duration` is every mission's T_f: the same seed flown 60 s and 300 s is scored
+    over those times (its last beliefs and its GOSPA's time average), and the summary and
+    the ratio table say which T_f they are of."""
+    short, long = (ex.run_job(ex.Job("perfect", "smc", 1, 3, duration=d)) for d in (60, 300))
+    assert short["time_all_confirmed"] == "" and short["found"] < 4  # 60 s finds no 4
+    assert long != short and long["found"] > short["found"]
+    out = tmp_path / "o"
+    assert cli.main(["bench", "search", "--seeds", "1", "--settings", "perfect",
+                     "--strategies", "smc,lawnmower", "--duration", "60", "--scheduler",
+                     "pool", "--workers", "1", "--out", str(out), "--quiet"]) == 0
+    md = (out / "summary.md").read_text()
+    assert md.startswith("Every mission flies T_f = 60 s.")
+    rows = {r["strategy"]: r for r in csv.DictReader(open(out / "search.csv"))}
+    assert rows["smc"]["time_all_confirmed"] == ""
+    t = rows["lawnmower"]["time_all_confirmed"]
+    if t:  # a bound of T_f = 60 s over lawnmower's time, not of 600 s
+        assert f"| perfect | 1 | > T_f | {float(t):.0f} | > {60 / float(t):.2f} (smc > T_f) |" \
+            in md
+    else:
+        assert "| perfect | 1 | > T_f | > T_f | - (both > T_f) |" in md
+
+
 def smc(*args):
     return subprocess.run([sys.executable, "-m", "smc.app.cli", *args], capture_output=True,
                           text=True, timeout=120, stdin=subprocess.DEVNULL)
@@ -232,6 +255,7 @@ def smc(*args):
 @pytest.mark.parametrize("command, flag, value", [
     ("evaluate", "--vehicles", "0"), ("bench", "--vehicles", "1,x"),
     ("evaluate", "--vehicles", ""), ("bench", "--strategies", "smc,zigzag"),
+    ("bench", "--duration", "0"), ("evaluate", "--duration", "nan"),
 ])
 def test_bad_evaluate_flags_are_one_line(tmp_path, command, flag, value):
     p = smc(command, "search", flag, value, "--out", str(tmp_path / "o"))

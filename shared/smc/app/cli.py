@@ -124,6 +124,8 @@ def _parser() -> argparse.ArgumentParser:
     bs.add_argument("--settings", default="perfect,nominal,radius,foliage")
     bs.add_argument("--vehicles", type=_team_sizes, default=[1], help="team sizes, comma-"
                     "separated (1,2,4): every cell for each, with the same seeds (default 1)")
+    bs.add_argument("--duration", type=_positive_float, help="flight time T_f [s] of every "
+                    "mission (default the scenario's, 600)")
     _cluster_args(bs)
     bs.add_argument("--out", required=True, type=_folder)
     bs.add_argument("--quiet", action="store_true")

@@ -7,30 +7,33 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+from smc import scenario as scenarios
 from smc.app import cluster
 from smc.app import experiments as ex
 from smc.app.errors import UsageError
 
 
 def search(args) -> int:
-    """Every (setting, strategy, team size) cell over seeds 0 .. --seeds - 1: search.csv,
-    summary.md (the table per cell, then SMC's median time over lawnmower's), search_cdf.png."""
+    """Every (setting, strategy, team size) cell over seeds 0 .. --seeds - 1, each mission
+    flying --duration (default the scenario's T_f): search.csv, summary.md (the table per
+    cell, then SMC's median time over lawnmower's), search_cdf.png."""
     strategies = choices(args.strategies, ex.STRATEGIES, "--strategies")
     settings = choices(args.settings, ex.SETTINGS + tuple(ex.FAULTS), "--settings")
     cluster.check_scheduler(args.scheduler, args.workers)
-    jobs = [ex.Job(se, st, n, seed) for se in settings for n in args.vehicles
-            for st in strategies for seed in range(args.seeds)]
+    t_f = args.duration or scenarios.load("search").mission.duration
+    jobs = [ex.Job(se, st, n, seed, duration=args.duration) for se in settings
+            for n in args.vehicles for st in strategies for seed in range(args.seeds)]
     wall = time.perf_counter()
     with made(args.out):
         rows = ex.run_all(jobs, workers=args.workers, progress=not args.quiet,
                           scheduler=args.scheduler)
     ex.write_csv(args.out / "search.csv", rows)
     cells = ex.summary(rows)
-    table = ex.summary_markdown(cells)
-    if ratio := ex.ratio_markdown(cells):
+    table = f"Every mission flies T_f = {t_f:g} s.\n\n" + ex.summary_markdown(cells)
+    if ratio := ex.ratio_markdown(cells, t_f):
         table += "\n" + ratio
     (args.out / "summary.md").write_text(table)
-    ex.cdf_figure(args.out / "search_cdf.png", rows)
+    ex.cdf_figure(args.out / "search_cdf.png", rows, t_f)
     print(table)
     print(f"{len(jobs)} missions in {time.perf_counter() - wall:.0f} s; wrote "
           f"{args.out}/search.csv, summary.md, search_cdf.png")

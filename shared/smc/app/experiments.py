@@ -73,6 +73,7 @@ class Job:
     vehicles: int
     seed: int
     scenario: str = "search"
+    duration: float | None = None  # flight time T_f [s]; None: the scenario's
 
 
 def run_job(job: Job) -> dict:
@@ -84,7 +85,8 @@ def run_job(job: Job) -> dict:
     from smc.targets import ground_truth
 
     sc = setting_scenario(scenarios.load(job.scenario), job.setting, job.seed, job.strategy)
-    m = Mission.from_scenario(sc, vehicles=job.vehicles, seed=job.seed)
+    m = Mission.from_scenario(sc, vehicles=job.vehicles, duration=job.duration,
+                              seed=job.seed)
     sm = build(m)
     sm.run_until(m.duration)
     beliefs = [msg for _, _, msg in sm.sink.messages if isinstance(msg, TargetBeliefs)]
