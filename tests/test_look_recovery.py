@@ -167,7 +167,9 @@ def test_the_looks_of_a_partition_are_replayed_from_the_vehicle_once_in_order(tm
     assert all(any(m == s for s in rest) for m in got), "a sample twice or out of order"
     # ... where a plain subscription lost what was said during the partition
     assert len([m for m in during if m in plain]) < len(during) / 2
-    replay = [t_got - t_cont for (t_said, _), (t_got, _) in zip(said, recovered, strict=True)
+    tail = zip([t for t, _ in said if t > t_first], recovered[len(got) - len(after):],
+               strict=True)  # each sample said after the first came, and its arrival
+    replay = [t_got - t_cont for t_said, (t_got, _) in tail
               if t_stop <= t_said < t_cont]  # how long after the link returned each came
     first, done = min(replay), max(replay)
     # fusion's record: each look once, copies and all
