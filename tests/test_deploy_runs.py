@@ -28,6 +28,7 @@ from smc.messages import (
     VehicleState,
 )
 from smc.runtime import zenoh_bus as zb
+from smc.runtime.event_loop import EventLoop
 from smc_services.recorder.mcap_log import log_segments, read_log, read_mcap
 
 SERVICES = [("recorder", 0), ("fusion", 0), ("coordinator", 0), ("viewer", 0),
@@ -227,7 +228,7 @@ def test_stop_then_start_again_flies_a_second_mission_on_the_same_services(tmp_p
 def forge(d: Deployment, stop: MissionStop) -> None:
     """A plain client puts a stop stamped for another start, and bytes that are none."""
     with zb.open_session(zb.client_config(f"tcp/127.0.0.1:{d.port}")) as session:
-        bus = zb.ZenohBus(session, zb.EventLoop())
+        bus = zb.ZenohBus(session, EventLoop())
         time.sleep(0.3)  # its routes first
         bus.publish(f"smc/{d.mission}/mission/stop", stop)
         bus.publish_raw(f"smc/{d.mission}/mission/stop", b"\x81\xa4type\xa3bad")

@@ -314,13 +314,14 @@ def test_one_vehicle_failing_is_named_and_leaves_the_others_of_its_host(tmp_path
     from smc.mission import Mission
     from smc.runtime import zenoh_bus as zb
     from smc.runtime.bus import Keys
+    from smc.runtime.event_loop import EventLoop
 
     mission, keys = Mission.from_scenario(scenario.load("bimodal"), vehicles=3), Keys("m")
     args = argparse.Namespace(id=0, mission="m", log=None, state=None)
     cfg = zb.base_config("peer")
     cfg["listen"] = {"endpoints": ["tcp/127.0.0.1:0"]}
     with zb.open_session(cfg) as session:
-        loop, wake = zb.EventLoop(), threading.Event()
+        loop, wake = EventLoop(), threading.Event()
         watcher = zb.ZenohBus(session, loop)
         alive: set[str] = set()
         said: list[tuple[str, bool]] = []

@@ -24,6 +24,7 @@ from smc.messages import Detection, Look
 from smc.mission import Mission
 from smc.runtime import zenoh_bus as zb
 from smc.runtime.bus import Keys
+from smc.runtime.event_loop import EventLoop
 from smc.runtime.inproc import Simulation
 from smc.runtime.service import Context
 from smc_services.fusion import Fusion
@@ -187,7 +188,7 @@ def bus_on(port: int):
     """A ZenohBus of a client of the router on `port`, its loop on a thread of its own."""
     session = zb.open_session(zb.client_config(
         f"tcp/127.0.0.1:{port}", transport={"link": {"tx": {"lease": LEASE_MS}}}))
-    loop, stop = zb.EventLoop(), threading.Event()
+    loop, stop = EventLoop(), threading.Event()
     bus = zb.ZenohBus(session, loop)
     thread = threading.Thread(target=loop.run, args=(stop,), daemon=True)
     thread.start()

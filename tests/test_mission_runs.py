@@ -25,6 +25,7 @@ from smc.mission import Mission
 from smc.runtime import roles
 from smc.runtime import zenoh_bus as zb
 from smc.runtime.bus import Keys
+from smc.runtime.event_loop import EventLoop
 from smc.runtime.inproc import Simulation
 from smc.runtime.service import Context, Service
 from smc_services.recorder import BETWEEN, EARLY_MAX, LOG_FULL, Recorder
@@ -77,7 +78,7 @@ class Harness:
     """A loop, a publisher and a liveliness watcher on the session; runs made on it."""
 
     def __init__(self, session, tmp_path):
-        self.session, self.loop, self.wake = session, zb.EventLoop(), threading.Event()
+        self.session, self.loop, self.wake = session, EventLoop(), threading.Event()
         self.args = argparse.Namespace(id=0, mission="m", log=None, state=str(tmp_path))
         self.pub = zb.ZenohBus(session, self.loop)
         self.alive: list[bool] = []

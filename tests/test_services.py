@@ -123,39 +123,72 @@ def stalled(clock, start, end):
     return late_every
 
 
-@pytest.mark.parametrize("missed", [3, 6])
+@pytest.mark.parametrize("missed", [3, 6, 49, 51])
 def test_a_late_simulator_reports_the_ticks_it_missed_one_period_at_a_time(missed):
     """Held up over `missed` state periods (a loaded machine; at x50 a period is 2 ms of
     wall time), the simulator flies on to now through each tick it missed and reports them
     all, stamped a period apart, in time order, sent at least 2 / HEADROOM of a period apart
     (the router's per-key limit drops samples closer than 1 / HEADROOM), and is on time
-    again within a period, having flown what it would have flown on time (the same true
-    poses); held up beyond CATCH_UP periods, it flies straight on, those states lost (the
-    late tick's own state is sent)."""
+    again once those have gone, having flown what it would have flown on time (the same
+    true poses); held up beyond CATCH_UP (5 s: 50 periods), it flies straight on, those states
+    lost (the late tick's own state is sent)."""
     from smc.runtime.rate_limits import HEADROOM
-    from smc_services.vehicle_sim import CATCH_UP
+    from smc_services.vehicle_sim import CATCH_UP, SPACING
 
     sim, vs, ground, gclock, keys, truth, _ = one_vehicle()
     period = 1.0 / vs.spec.state_rate
     vs.ctx.clock.every = stalled(vs.ctx.clock, 10.05, 10.05 + missed * period)
     sent = []
     ground.subscribe(keys.state(0), VehicleState, lambda k, m: sent.append((gclock.now(), m.t)))
-    sim.run_until(12.0)
-    stamps = np.array([t for _, t in sent if 10.0 <= t <= 12.0 + 1e-9])
-    if missed <= CATCH_UP:
-        assert np.allclose(stamps, 10.0 + period * np.arange(21)), stamps  # every one
+    caught_up = missed * period <= CATCH_UP
+    # on time again once what waited has gone, SPACING apart while new ticks come
+    drained = missed * SPACING / (1.0 - SPACING) if caught_up else 0.0
+    t_end = 10.0 + (missed + 20) * period
+    sim.run_until(t_end + (drained + 2) * period)
+    stamps = np.array([t for _, t in sent if 10.0 <= t <= t_end + 1e-9])
+    if caught_up:
+        assert np.allclose(stamps, 10.0 + period * np.arange(missed + 21)), stamps  # every one
     else:
-        assert len(stamps) == 21 - missed + 1, stamps
+        assert len(stamps) == 21 + 1, stamps
     assert np.all(np.diff([t for _, t in sent]) > 0)  # in time order
     at = np.array([w for w, _ in sent])
     assert np.diff(at).min() >= 2 * period / HEADROOM - 1e-9
-    assert all(abs(w - t) < 1e-9 for w, t in sent if w >= 10.05 + (missed + 1) * period)
-    if missed <= CATCH_UP:  # the same flight as on time: the same true poses, bit for bit
+    back = 10.05 + (missed + drained + 1) * period
+    assert all(abs(w - t) < 1e-9 for w, t in sent if w >= back)
+    if caught_up:  # the same flight as on time: the same true poses, bit for bit
         on_time, _, _, _, _, poses, _ = one_vehicle()
-        on_time.run_until(12.0)
+        on_time.run_until(t_end + (drained + 2) * period)
         def flight(ps):
-            return [(round(p.t, 9), p.x, p.y, p.z) for p in ps]
+            return [(round(p.t, 9), p.x, p.y, p.z) for p in ps if p.t <= t_end + 1e-9]
         assert flight(truth) == flight(poses)
+
+
+def test_a_simulator_reports_each_period_once_however_its_timer_is_late():
+    """Its timer late by up to 1.4 periods at each tick for 58 s (a busy machine), and
+    skipping the ticks it missed as smc.runtime's timers do: a state for every period, no
+    more and no fewer, in time order (a mission's log counts the periods flown as kept)."""
+    sim, vs, ground, gclock, keys, truth, _ = one_vehicle()
+    period, clock = 1.0 / vs.spec.state_rate, vs.ctx.clock
+    late = iter(np.random.default_rng(4).uniform(0.0, 1.4, 1000) * period)
+
+    def jittered(p, callback, **kw):  # smc.runtime.event_loop.WallClock.every, late
+        t0 = clock.now() + p
+
+        def fire(k):
+            callback()
+            k_next = max(k + 1, int((clock.now() - t0) // p) + 1)
+            t = t0 + k_next * p
+            clock.call_at(t + (next(late) if t < 58.0 else 0.0), lambda: fire(k_next))
+
+        clock.call_at(t0 + next(late), lambda: fire(0))
+
+    clock.every = jittered
+    sent = []
+    ground.subscribe(keys.state(0), VehicleState, lambda k, m: sent.append(m.t))
+    sim.run_until(60.5)  # on time from 58 s on
+    t = np.array(sent)
+    assert np.all(np.diff(t) > 0)
+    assert len(t[t < 60.0 - 1e-9]) == round(60.0 / period)  # at 0, then each period
 
 
 @pytest.fixture(scope="module")

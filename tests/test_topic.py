@@ -22,6 +22,7 @@ from smc import scenario
 from smc.app import cli
 from smc.messages import VehicleState
 from smc.runtime import zenoh_bus as zb
+from smc.runtime.event_loop import EventLoop
 
 MISSION = "topics"
 SPEED = 5.0
@@ -56,7 +57,7 @@ def heard(live, tmp_path_factory):
     of `smc` costs a second or more of this loaded machine): echo, echo of a wildcard with
     the keys, hz, list, echo of a key where garbage comes too, the documented reader."""
     session = zb.open_session(zb.load_config(live))
-    bus, stop = zb.ZenohBus(session, zb.EventLoop()), threading.Event()
+    bus, stop = zb.ZenohBus(session, EventLoop()), threading.Event()
     good = VehicleState(vehicle=7, t=1.0, x=0.0, y=0.0, z=50.0, heading=0.0, speed=5.0,
                         turn_rate=0.0)
 

@@ -1,6 +1,7 @@
 """atr-sensor: the downward camera of one vehicle, looking at a fixed rate.
 
-    subscribes  smc/<m>/sim/vehicle/<id>/truth   TruePose (where the camera really is)
+    subscribes  smc/<m>/sim/vehicle/<id>/truth   TruePose (where the camera really is; the
+                                                 newest of each, when it looks: Bus.newest)
                 smc/<m>/vehicle/<id>/state       VehicleState: where it is believed to be,
                                                  when there is no simulator's truth (a
                                                  real autopilot flies the vehicle)
@@ -54,10 +55,12 @@ class AtrSensor(Service):
         for key in roles.role(self.role).kept(ctx.keys, ctx.ident):  # its look key
             ctx.bus.declare_publisher(key, history=math.ceil(
                 LOOK_HISTORY * self.spec.look_rate) * (self.spec.repeats + 1))
-        ctx.bus.subscribe(ctx.keys.truth(ctx.ident), TruePose,
-                          self.gated(ctx.gates.state, self.on_pose))
-        ctx.bus.subscribe(ctx.keys.state(ctx.ident), VehicleState,  # the newest only
-                          self.gated(ctx.gates.state, self.on_estimate), backlog=1)
+        # the newest pose, fetched when it looks: of the states sent between two looks
+        # (500 at x50) only the last matters
+        self._fetch = [ctx.bus.newest(key, kind, self.gated(ctx.gates.state, handler))
+                       for key, kind, handler in (
+                           (ctx.keys.truth(ctx.ident), TruePose, self.on_pose),
+                           (ctx.keys.state(ctx.ident), VehicleState, self.on_estimate))]
 
     def start(self) -> None:
         r = self.ctx.restore()
@@ -78,6 +81,8 @@ class AtrSensor(Service):
 
     def look(self) -> None:
         self.report_health()
+        for fetch in self._fetch:
+            fetch()
         now = self.ctx.clock.now()
         fresh = [p for p in (self.pose, self.estimate)  # the truth first, if there is one
                  if p is not None and now - p.t <= self.stale]

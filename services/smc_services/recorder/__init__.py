@@ -75,7 +75,7 @@ class Recorder(Service):
         self.drawn: FoxgloveChannels | None = None  # the log's Foxglove channels
         self.recorded = recorded(ctx.keys, ctx.options.get("vehicle"), ctx.ident)
         for keyexpr in self.recorded.messages:  # every one: a stall's worth may wait
-            ctx.bus.subscribe(keyexpr, None, self.on_message, backlog=BACKLOG)
+            ctx.bus.subscribe(keyexpr, None, self.on_message, backlog=BACKLOG, recover=True)
         for keyexpr in self.recorded.alive:
             ctx.bus.watch_alive(keyexpr, self.on_alive)
 

@@ -19,11 +19,15 @@ those pending) every CHECKPOINT_PERIOD of mission time, and a restarted one flie
 the checkpoint to now under the same autopilot logic (the command in effect to its end,
 then loiter once it is stale) instead of reappearing at its start pose.
 
-Late ticks: a simulator held up for up to CATCH_UP state periods (a loaded machine, a
-mission sped up 50x where a period is 2 ms of wall time) flies through each tick it missed
-and reports it, a period after the one before, in time order, SPACING of a period apart
-(twice the router's per-key limit, smc.runtime.rate_limits, which drops samples closer
-together); held up longer, it flies straight to now and the missed states are lost.
+Late ticks: a state goes out for each state period flown. A simulator held up (a loaded
+machine, a mission sped up 50x where a period is 2 ms of wall time) flies through each tick
+it missed and reports it, in time order, SPACING of a period apart (twice the router's
+per-key limit, smc.runtime.rate_limits, which drops samples closer together); held up for
+more than CATCH_UP of mission time, it flies straight to now and the states between are
+lost. The states and true poses are kept with history (roles.Role.kept), and the recorder
+recovers what was lost on the way: the router drops a state that reaches it closer than its
+limit to the one before, as two do when a busy sender's or router's threads send or read
+them together; a datalink drops them too.
 """
 
 from __future__ import annotations
@@ -36,11 +40,13 @@ import numpy as np
 from smc import autopilot as ap
 from smc import gates
 from smc.messages import TrajectoryCommand, TruePose, VehicleState
-from smc.runtime import checkpoint, rate_limits
+from smc.runtime import checkpoint, rate_limits, roles
 from smc.runtime.service import Context, Service
 
 CHECKPOINT_PERIOD = 1.0  # s of mission time between checkpoints (with a state folder)
-CATCH_UP = 3  # state periods behind that a late simulator still reports one at a time
+CATCH_UP = 5.0  # s of mission time behind that a late simulator still reports each state
+STATE_HISTORY = 2.0  # s of mission time: the states (and true poses) kept for a recovering
+# subscriber
 SPACING = 2.0 / rate_limits.HEADROOM  # of a period: the least time between two states
 
 
@@ -90,6 +96,9 @@ class VehicleSim(Service):
         # gate), and it loiters no closer than a turning radius to the fence's edge
         self.fence = ctx.gates.fence
         self.inner = self.fence.grown(-min(m.limits.turning_radius, _inradius(self.fence)))
+        for key in roles.role(self.role).kept(ctx.keys, i):  # its state and true pose
+            ctx.bus.declare_publisher(key, history=math.ceil(STATE_HISTORY
+                                                             * self.spec.state_rate))
         ctx.bus.subscribe(ctx.keys.command(i), TrajectoryCommand,
                           self.gated(ctx.gates.command, self.on_command))
 
@@ -100,10 +109,12 @@ class VehicleSim(Service):
             period, now = self._period, self.ctx.clock.now()
             while self.t < now - period:
                 self._advance(self.t + period)
-            self.tick()
+            self._advance(now)
         else:
             self.t = self.ctx.clock.now()
-            self._publish()
+        self._publish()
+        # the timer's first tick (its k-th at first + k periods), and the ticks reported
+        self._ticks = [self.ctx.clock.now() + self._period, 0]
         self.ctx.clock.every(self._period, self.tick)
 
     def finished(self) -> bool:
@@ -128,16 +139,20 @@ class VehicleSim(Service):
         self.last_rx = now
 
     def tick(self) -> None:
+        """A state for each period begun since the last one: on time, one now; after a
+        late timer, one at each tick it missed (the flight from the last of them to now comes
+        with the next tick); held up beyond CATCH_UP, one now."""
         period, now = self._period, self.ctx.clock.now()
-        if 1.5 * period < now - self.t <= (CATCH_UP + 1) * period:  # ticks missed
-            t = self.t + period  # each of them, a period after the last
-            while t <= now + 1e-9:
-                self._advance(t)
-                self._publish()
-                t += period
-        else:
+        first, done = self._ticks
+        k = math.floor((now - first) / period + 1e-6) + 1  # ticks due by now
+        due, self._ticks[1] = k - done, k
+        if due == 1 or due * period > CATCH_UP:
             self._advance(now)
             self._publish()
+        else:
+            for j in range(done, k):  # at the times the timer would have ticked
+                self._advance(first + j * period)
+                self._publish()
         self.report_health()
         if self.t - self._saved_t >= CHECKPOINT_PERIOD:
             self._checkpoint()

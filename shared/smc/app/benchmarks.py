@@ -185,6 +185,7 @@ def command_latency(n: int = 300, rate: float = 50.0) -> tuple[float, float]:
     from smc.launch import launcher
     from smc.messages import TrajectoryCommand
     from smc.runtime import zenoh_bus as zb
+    from smc.runtime.event_loop import EventLoop
 
     base = time.time()
     with TemporaryDirectory() as d:
@@ -202,7 +203,7 @@ def command_latency(n: int = 300, rate: float = 50.0) -> tuple[float, float]:
                                    endpoint, str(base), str(n), str(out)],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             with zb.open_session(zb.client_config(endpoint)) as session:
-                loop, stop = zb.EventLoop(), threading.Event()
+                loop, stop = EventLoop(), threading.Event()
                 bus = zb.ZenohBus(session, loop)
                 ready = threading.Event()
                 bus.watch_alive("smc/bench/alive/**", lambda key, alive: ready.set())
@@ -232,6 +233,7 @@ def _latency_receiver(endpoint: str, base: float, n: int, out: str) -> int:
 
     from smc.messages import TrajectoryCommand
     from smc.runtime import zenoh_bus as zb
+    from smc.runtime.event_loop import EventLoop
 
     lat: list[float] = []
     stop = threading.Event()
@@ -243,7 +245,7 @@ def _latency_receiver(endpoint: str, base: float, n: int, out: str) -> int:
             stop.set()
 
     with zb.open_session(zb.client_config(endpoint)) as session:
-        loop = zb.EventLoop()
+        loop = EventLoop()
         bus = zb.ZenohBus(session, loop)
         bus.subscribe("smc/bench/vehicle/0/command", TrajectoryCommand, on_cmd)
         bus.declare_alive("smc/bench/alive/rx/0")

@@ -49,7 +49,8 @@ def kept(vehicles: int, speed: float, duration: float, per_host: int = 1,
         processes = len(launch.procs)
         sc, messages = read_mcap(launch.mcap)
     tracks, commands, status = collect(messages)
-    per_vehicle = [len(tracks.by_vehicle.get(i, ())) for i in range(vehicles)]
+    per_vehicle = [int(np.sum(tracks.by_vehicle[i][:, 0] <= duration + 1e-9))  # not landing
+                   if i in tracks.by_vehicle else 0 for i in range(vehicles)]
     err = tracking_error(tracks, commanded(tracks, commands, sc.vehicle_sim.latency))
     p99 = max(np.percentile(e[e[:, 0] > 5, 1], 99) for e in err.values()) if err else np.nan
     return {"vehicles": vehicles, "speed": speed, "per_host": per_host, "wall": wall,

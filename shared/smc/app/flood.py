@@ -62,11 +62,12 @@ def flood(speed: float = 10.0, duration: float = 60.0) -> dict:
 def _flooder(endpoint: str, key: str, seconds: float, out: str) -> int:
     """Random bytes on `key` for `seconds` wall seconds, as fast as it can."""
     from smc.runtime import zenoh_bus as zb
+    from smc.runtime.event_loop import EventLoop
 
     junk = [os.urandom(64) for _ in range(256)]
     n = 0
     with zb.open_session(zb.client_config(endpoint)) as session:
-        bus = zb.ZenohBus(session, zb.EventLoop(), express=False)  # batched: the most per s
+        bus = zb.ZenohBus(session, EventLoop(), express=False)  # batched: the most per s
         t0 = time.perf_counter()
         end = t0 + seconds
         while time.perf_counter() < end:

@@ -42,7 +42,8 @@ from smc.app import errors
 from smc.app.errors import UsageError
 
 if TYPE_CHECKING:
-    from smc.runtime.zenoh_bus import EventLoop, ZenohBus
+    from smc.runtime.event_loop import EventLoop
+    from smc.runtime.zenoh_bus import ZenohBus
 
 LIST_SECONDS = 2.0  # default window of `smc topic list` [wall s]
 WINDOW = 10_000  # default periods `smc topic hz` keeps per key (as `ros2 topic hz`)
@@ -53,6 +54,7 @@ def run(args) -> int:
     """`smc topic list|echo|hz`: open a session with --zenoh, listen, report."""
     from smc.app.lifecycle import interrupt_event
     from smc.runtime import zenoh_bus as zb
+    from smc.runtime.event_loop import EventLoop
 
     keyexpr = _keyexpr(getattr(args, "key", None), args.mission)
     try:
@@ -69,7 +71,7 @@ def run(args) -> int:
         why = str(e).split(" at /")[0].strip()  # not where in zenoh's Rust it was said
         print(f"smc: error: no Zenoh session with {args.zenoh}: {why}", file=sys.stderr)
         return errors.NO_ZENOH
-    loop, done = zb.EventLoop(), interrupt_event()
+    loop, done = EventLoop(), interrupt_event()
     bus = zb.ZenohBus(session, loop)
     try:
         tap = Tap(bus, loop, done, window=getattr(args, "window", None) or WINDOW)

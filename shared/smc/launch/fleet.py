@@ -14,7 +14,7 @@ Every vehicle keeps its own Service object, unchanged, on a bus and a mission cl
 own (`node.MissionRun`): its subscriptions, keys, token, gates, Health and random draws are
 those of a process of its own, so a Zenoh client cannot tell the two apart. What they share
 is what made a process per vehicle dear: one Zenoh session (one set of links to the
-router, one runtime's threads), one event loop (`zb.EventLoop`: every vehicle's events in
+router, one runtime's threads), one event loop (`smc.runtime.event_loop`: every vehicle's events in
 turn on one thread, no GIL contention between them), one interpreter's imports. A mission
 run of the host is over when every vehicle's is (each withdraws its token at the
 mission's end, as alone); then the next mission's runs are built together.
@@ -43,6 +43,7 @@ import threading
 from smc.launch import node
 from smc.runtime import roles
 from smc.runtime import zenoh_bus as zb
+from smc.runtime.event_loop import EventLoop
 from smc.runtime.service import Service
 
 
@@ -75,7 +76,7 @@ def run(service_class: type[Service], args, ids: tuple[int, ...]) -> int:
         return 3
     failed: list[int] = []
     with session:
-        loop = zb.EventLoop()
+        loop = EventLoop()
         last: float | None = None  # the start (wall_start) of the last mission run
         log.info("%s: hosting %d vehicles on one session and one loop", host, len(ids))
         while not stop.is_set() and not failed:
@@ -110,7 +111,7 @@ class FleetRun:
     session and loop, each with its own bus, clock, token and logger; over (`wake` set)
     once every one is over."""
 
-    def __init__(self, service_class: type[Service], session, loop: zb.EventLoop, args,
+    def __init__(self, service_class: type[Service], session, loop: EventLoop, args,
                  ids: tuple[int, ...], mission, keys, *, after: float | None,
                  wake: threading.Event):
         role = service_class.role

@@ -43,6 +43,7 @@ from smc.runtime import roles
 from smc.runtime import zenoh_bus as zb
 from smc.runtime.bus import Keys
 from smc.runtime.checkpoint import Checkpoints
+from smc.runtime.event_loop import EventLoop, WallClock
 from smc.runtime.roles import process_name
 from smc.runtime.service import Context, Service
 
@@ -111,7 +112,7 @@ def run(service_class: type[Service], args) -> int:
         log.error("cannot open a Zenoh session: %s", e)
         return 3
     with session:
-        loop = zb.EventLoop()
+        loop = EventLoop()
         last: float | None = None  # the start (wall_start) of the last mission run
         while not stop.is_set():
             try:
@@ -198,7 +199,7 @@ class MissionRun:
     """One mission of this process: its Service on a bus and a clock of its own, its
     liveliness token, and the gates of the two messages that begin and end it."""
 
-    def __init__(self, service_class: type[Service], session, loop: zb.EventLoop, args,
+    def __init__(self, service_class: type[Service], session, loop: EventLoop, args,
                  mission: Mission, keys: Keys, log: logging.Logger, *,
                  after: float | None, wake: threading.Event):
         role = service_class.role
@@ -320,10 +321,10 @@ class MissionRun:
             self.clock.cancel_all()
 
 
-class _MissionClock(zb.WallClock):
+class _MissionClock(WallClock):
     """A WallClock whose timers end with its mission run (`cancel_all`)."""
 
-    def __init__(self, loop: zb.EventLoop):
+    def __init__(self, loop: EventLoop):
         super().__init__(loop)
         self._timers: weakref.WeakSet = weakref.WeakSet()  # those that may still fire
 

@@ -25,6 +25,7 @@ from collections.abc import Callable
 from smc.messages import MissionStart, MissionStatus, MissionStop
 from smc.runtime import zenoh_bus as zb
 from smc.runtime.bus import Bus, Keys
+from smc.runtime.event_loop import EventLoop
 
 START_LEAD = 0.5  # s between the announcement and mission time 0
 
@@ -121,7 +122,7 @@ class ZenohStation(Station):
 
     def __init__(self, zenoh_config, mission: str):
         self.session = zb.open_session(zenoh_config)
-        self._loop, self._stop = zb.EventLoop(), threading.Event()
+        self._loop, self._stop = EventLoop(), threading.Event()
         self._thread = threading.Thread(target=self._loop.run, args=(self._stop,),
                                         name="station", daemon=True)
         super().__init__(zb.ZenohBus(self.session, self._loop), mission)

@@ -43,6 +43,16 @@ class Bus(ABC):
         be older than ones already handled. backlog: how many messages of one key may wait
         for a busy handler (default: the kind's; a recorder keeps a stall's worth)."""
 
+    def newest(self, key: str, kind: type, handler: Handler) -> Callable[[], None]:
+        """For a service that wants only the newest message of `key`, and only now and then
+        (a camera that looks once a second, at a pose sent fifty times as often): handler
+        (key, msg) has it by the time the returned fetch() returns. Here a subscription
+        hands each message on as it comes, and fetch does nothing; ZenohBus keeps the
+        newest sample in Zenoh's Rust, where those it replaces cost no Python, and fetch
+        decodes it and hands it on."""
+        self.subscribe(key, kind, handler, backlog=1)
+        return _nothing
+
     @abstractmethod
     def declare_queryable(self, key: str, answer: Answer) -> None:
         """Answer queries on `key` with the message answer(key) returns (none while it
@@ -179,3 +189,7 @@ def key_id(key: str, position: int) -> int | None:
         return int(parts[position])
     except (IndexError, ValueError):
         return None
+
+
+def _nothing() -> None:
+    pass

@@ -54,7 +54,7 @@ ROLES: tuple[Role, ...] = (
          lambda k, i: [k.command(), k.status(), k.health("coordinator", i)]),
     Role("vehicle-sim", True, "smc_services.vehicle_sim",
          lambda k, i: [k.state(i), k.truth(i), k.health("vehicle-sim", i)], "sim",
-         fleet=True),
+         kept=lambda k, i: [k.state(i), k.truth(i)], fleet=True),
     Role("autopilot-bridge", True, "smc_services.autopilot_bridge",
          lambda k, i: [k.state(i), k.autopilot(i), k.health("autopilot-bridge", i)],
          "mavlink"),
