@@ -123,24 +123,24 @@ def stalled(clock, start, end):
     return late_every
 
 
-@pytest.mark.parametrize("missed", [3, 6, 49, 51])
+@pytest.mark.parametrize("missed", [3, 6, 19, 21])
 def test_a_late_simulator_reports_the_ticks_it_missed_one_period_at_a_time(missed):
     """Held up over `missed` state periods (a loaded machine; at x50 a period is 2 ms of
     wall time), the simulator flies on to now through each tick it missed and reports them
     all, stamped a period apart, in time order, sent at least 2 / HEADROOM of a period apart
     (the router's per-key limit drops samples closer than 1 / HEADROOM), and is on time
     again once those have gone, having flown what it would have flown on time (the same
-    true poses); held up beyond CATCH_UP (5 s: 50 periods), it flies straight on, those states
-    lost (the late tick's own state is sent)."""
+    true poses); held up beyond the coordinator's stale_timeout (2 s: 20 periods), it
+    flies straight on, those states lost (the late tick's own state is sent)."""
     from smc.runtime.rate_limits import HEADROOM
-    from smc_services.vehicle_sim import CATCH_UP, SPACING
+    from smc_services.vehicle_sim import SPACING
 
     sim, vs, ground, gclock, keys, truth, _ = one_vehicle()
     period = 1.0 / vs.spec.state_rate
     vs.ctx.clock.every = stalled(vs.ctx.clock, 10.05, 10.05 + missed * period)
     sent = []
     ground.subscribe(keys.state(0), VehicleState, lambda k, m: sent.append((gclock.now(), m.t)))
-    caught_up = missed * period <= CATCH_UP
+    caught_up = missed * period <= vs.ctx.mission.scenario.coordinator.stale_timeout
     # on time again once what waited has gone, SPACING apart while new ticks come
     drained = missed * SPACING / (1.0 - SPACING) if caught_up else 0.0
     t_end = 10.0 + (missed + 20) * period
@@ -189,6 +189,26 @@ def test_a_simulator_reports_each_period_once_however_its_timer_is_late():
     t = np.array(sent)
     assert np.all(np.diff(t) > 0)
     assert len(t[t < 60.0 - 1e-9]) == round(60.0 / period)  # at 0, then each period
+
+
+def test_a_host_too_busy_to_send_its_states_drops_the_old_ones_not_the_new():
+    """Held up 1.5 s, then each state waiting to go out held up 0.3 s more (a host whose
+    loop stays behind): no state goes out older than the coordinator's stale_timeout, they
+    go in time order, and the newest keep coming (else the host falls ever further
+    behind)."""
+    sim, vs, ground, gclock, keys, truth, _ = one_vehicle()
+    clock, stale = vs.ctx.clock, vs.ctx.mission.scenario.coordinator.stale_timeout
+    clock.every = stalled(clock, 10.05, 11.55)
+    call_at = clock.call_at
+    clock.call_at = lambda t, cb: call_at(t + 0.3, cb)  # the outbox's turns, late
+    sent = []
+    ground.subscribe(keys.state(0), VehicleState, lambda k, m: sent.append((gclock.now(), m.t)))
+    sim.run_until(30.0)
+    at, t = np.array(sent).T
+    assert np.all(np.diff(t) > 0)
+    late = at - t
+    assert late.max() <= stale + 0.3 + 1e-9 and late.max() > stale - 0.5  # it was behind
+    assert t[-1] > 30.0 - stale - 0.4  # and is still sending what is new
 
 
 @pytest.fixture(scope="module")

@@ -23,9 +23,11 @@ Late ticks: a state goes out for each state period flown. A simulator held up (a
 machine, a mission sped up 50x where a period is 2 ms of wall time) flies through each tick
 it missed and reports it, in time order, SPACING of a period apart (twice the router's
 per-key limit, smc.runtime.rate_limits, which drops samples closer together); held up for
-more than CATCH_UP of mission time, it flies straight to now and the states between are
-lost. The states and true poses are kept with history (roles.Role.kept), and the recorder
-recovers what was lost on the way: the router drops a state that reaches it closer than its
+more than the coordinator's stale_timeout (2 s of mission time: no older state is planned
+on), it flies straight to now and the states between are lost, as is a state that
+waited that long to be sent (a host too busy to send each would fall ever further behind).
+The states and true poses are kept with history (roles.Role.kept), and the recorder
+recovers what is lost on the way: the router drops a state that reaches it closer than its
 limit to the one before, as two do when a busy sender's or router's threads send or read
 them together; a datalink drops them too.
 """
@@ -44,8 +46,7 @@ from smc.runtime import checkpoint, rate_limits, roles
 from smc.runtime.service import Context, Service
 
 CHECKPOINT_PERIOD = 1.0  # s of mission time between checkpoints (with a state folder)
-CATCH_UP = 5.0  # s of mission time behind that a late simulator still reports each state
-STATE_HISTORY = 2.0  # s of mission time: the states (and true poses) kept for a recovering
+STATE_HISTORY = 5.0  # s of mission time: the states (and true poses) kept for a recovering
 # subscriber
 SPACING = 2.0 / rate_limits.HEADROOM  # of a period: the least time between two states
 
@@ -87,6 +88,7 @@ class VehicleSim(Service):
         self._saved_t = -math.inf
         self._started = False
         self._period = 1.0 / self.spec.state_rate
+        self._catch_up = m.scenario.coordinator.stale_timeout  # s: how late a state may go
         self._sent = -math.inf  # mission time the last state went out
         self._outbox: deque = deque()  # (truth, state) waiting for their turn
         self._draining = False
@@ -141,12 +143,12 @@ class VehicleSim(Service):
     def tick(self) -> None:
         """A state for each period begun since the last one: on time, one now; after a
         late timer, one at each tick it missed (the flight from the last of them to now comes
-        with the next tick); held up beyond CATCH_UP, one now."""
+        with the next tick); held up beyond the coordinator's stale_timeout, one now."""
         period, now = self._period, self.ctx.clock.now()
         first, done = self._ticks
         k = math.floor((now - first) / period + 1e-6) + 1  # ticks due by now
         due, self._ticks[1] = k - done, k
-        if due == 1 or due * period > CATCH_UP:
+        if due == 1 or due * period > self._catch_up:
             self._advance(now)
             self._publish()
         else:
@@ -281,6 +283,8 @@ class VehicleSim(Service):
 
     def _drain(self) -> None:
         now = self.ctx.clock.now()
+        while len(self._outbox) > 1 and now - self._outbox[0][1].t > self._catch_up:
+            self._outbox.popleft()  # a host too busy to send them: the newest matter more
         self._send(self._outbox.popleft(), now)
         self._draining = bool(self._outbox)
         if self._draining:

@@ -27,6 +27,7 @@ class EventLoop:
         self._timers: list = []
         self._seq = itertools.count()
         self._lock = threading.Lock()
+        self._running: int | None = None  # the thread in run()
         self.errors = 0
 
     def post(self, fn: Callable, *args) -> None:
@@ -36,9 +37,17 @@ class EventLoop:
     def call_at_wall(self, wall: float, fn: Callable) -> None:
         with self._lock:
             heapq.heappush(self._timers, (wall, next(self._seq), fn))
-        self._q.put(None)  # wake the loop
+        if threading.get_ident() != self._running:  # the loop itself looks before it waits
+            self._q.put(None)  # wake the loop
 
     def run(self, stop: threading.Event) -> None:
+        self._running = threading.get_ident()
+        try:
+            self._run(stop)
+        finally:
+            self._running = None
+
+    def _run(self, stop: threading.Event) -> None:
         while not stop.is_set():
             with self._lock:
                 due = self._timers[0][0] if self._timers else None
