@@ -153,10 +153,11 @@ def test_a_vehicle_routers_link_may_put_only_its_vehicles_keys_at_the_ground():
     subject = {s["id"]: s for s in acl["subjects"]}["router-uav0"]
     assert subject == {"id": "router-uav0", "usernames": ["uav0"], "cert_common_names": ["uav0"]}
     puts = {k for r in acl["rules"] if r["id"] == "router-uav0/put" for k in r["key_exprs"]}
-    # ...the looks' history too (Zenoh's advanced publisher: heartbeats under KEY/@adv)
-    adv = KEYS.look(0) + "/@adv/**"
+    # ...the history of its looks, states and poses too (Zenoh's advanced publisher:
+    # heartbeats under KEY/@adv)
+    adv = {k + "/@adv/**" for k in (KEYS.look(0), KEYS.state(0), KEYS.truth(0))}
     assert puts == {KEYS.state(0), KEYS.truth(0), KEYS.look(0), KEYS.health("vehicle-sim", 0),
-                    KEYS.health("atr-sensor", 0), adv}
+                    KEYS.health("atr-sensor", 0)} | adv
     # at the vehicle's router the ground's link is known by its certificate only (it did
     # not log in there), and may put what every process of the ground and of uav1 may
     at_uav0 = host_access_control(hosts, "uav0")
@@ -167,7 +168,7 @@ def test_a_vehicle_routers_link_may_put_only_its_vehicles_keys_at_the_ground():
     assert {KEYS.command(), KEYS.start(), KEYS.state(1), KEYS.look(1)} <= puts_in
     assert KEYS.state(0) not in puts_in  # vehicle 0's own: from this host only
     limits = host_configs(hosts)["uav0"].router["downsampling"][0]["rules"]
-    assert {r["key_expr"] for r in limits} == puts - {KEYS.look(0), adv} | {KEYS.command(0)}
+    assert {r["key_expr"] for r in limits} == puts - {KEYS.look(0)} - adv | {KEYS.command(0)}
 
 
 # -- a real topology on loopback ----------------------------------------------------------------

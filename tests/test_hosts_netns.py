@@ -21,6 +21,7 @@ from smc.messages import Look, MissionStatus, TrajectoryCommand, VehicleState
 from smc.mission import Mission
 from smc_services.recorder.log_merge import merge_logs, run_logs
 from smc_services.recorder.mcap_log import read_log
+from smc_services.vehicle_sim import STATE_HISTORY
 
 BIN = Path(sys.executable).parent
 ROOT = os.geteuid() == 0
@@ -76,11 +77,15 @@ def test_a_cut_vehicle_loiters_on_board_rejoins_and_nothing_it_did_is_lost(tmp_p
     sc = scenarios.load("search")
     mission = Mission.from_scenario(sc, vehicles=3)
     back = CUT_AT + CUT_FOR
-    # the ground heard vehicle 1 before and after the cut, not in it
+    # the ground heard vehicle 1 before and after the cut, not in it (it recorded, once the
+    # link was back, the states the vehicle's host still kept of the cut: recovered)
     _, ground = read_log(out / "mission.mcap")
-    t1 = np.array([m.t for _, _, m in ground if isinstance(m, VehicleState) and m.vehicle == 1])
-    assert (t1 < CUT_AT).any() and (t1 > back).any()
-    assert not ((t1 > CUT_AT + 1.0) & (t1 < back - 1.0)).any()
+    heard = np.array([(at, m.t) for at, _, m in ground
+                      if isinstance(m, VehicleState) and m.vehicle == 1])
+    at1, t1 = heard.T
+    assert (at1 < CUT_AT).any() and (at1 > back).any()
+    assert not ((at1 > CUT_AT + 1.0) & (at1 < back - 1.0)).any()
+    assert ((t1 > back - STATE_HISTORY) & (t1 < back - 1.0) & (at1 > back)).any()
     # ...and within 5 s of its link it is heard, commanded and tracking again
     assert t1[t1 > back].min() < back + 5.0
     commands = [m for _, _, m in ground if isinstance(m, TrajectoryCommand)]

@@ -2,7 +2,9 @@
 
     subscribes  smc/<m>/vehicle/<id>/command     TrajectoryCommand (eq. 33)
     publishes   smc/<m>/vehicle/<id>/state       VehicleState, estimate, [vehicle_sim] state_rate
-                smc/<m>/sim/vehicle/<id>/truth   TruePose (sim-only: sensor and record)
+                smc/<m>/sim/vehicle/<id>/truth   TruePose (sim-only: sensor and record);
+                                                 both with STATE_HISTORY s of history, for
+                                                 the recorder to recover what is lost
     parameters  [vehicle_sim]: gains, lag, limits, wind, noise, latency, command_timeout;
                 [vehicles]: start pose, altitude layer Z_d, v_max (return speed);
                 [mission] duration: the flight time T_f (or the shorter mission the
