@@ -117,9 +117,9 @@ class VehicleSim(Service):
         else:
             self.t = self.ctx.clock.now()
         self._publish()
-        # the timer's first tick (its k-th at first + k periods), and the ticks reported
-        self._ticks = [self.ctx.clock.now() + self._period, 0]
-        self.ctx.clock.every(self._period, self.tick)
+        self._first_tick = self.ctx.clock.now() + self._period  # tick n at + (n - 1) periods
+        self._ticks_done = 0  # ticks whose states are reported
+        self.ctx.clock.every(self._period, self.tick, first=self._first_tick)
 
     def finished(self) -> bool:
         """Done with an ended mission once the vehicle has landed."""
@@ -147,9 +147,9 @@ class VehicleSim(Service):
         late timer, one at each tick it missed (the flight from the last of them to now comes
         with the next tick); held up beyond the coordinator's stale_timeout, one now."""
         period, now = self._period, self.ctx.clock.now()
-        first, done = self._ticks
+        first, done = self._first_tick, self._ticks_done
         k = math.floor((now - first) / period + 1e-6) + 1  # ticks due by now
-        due, self._ticks[1] = k - done, k
+        due, self._ticks_done = k - done, k
         if due == 1 or due * period > self._catch_up:
             self._advance(now)
             self._publish()
