@@ -112,32 +112,43 @@ def sim_rtf(vehicles: int = 4, duration: float = 600.0) -> tuple[float, float]:
 
 def run_rtf(vehicles: int = 4, duration: float = 600.0, speed: float = 50.0,
             live: int | None = None) -> dict:
-    """`smc run` at a speed-up: wall time, and whether the services kept up with it
-    (live: with the viewer on that port)."""
+    """`smc run` at a speed-up: wall time, CPU s of its processes, and whether the services
+    kept up with it (live: with the viewer on that port): `flown`'s figures."""
     from pathlib import Path
     from tempfile import TemporaryDirectory
 
     from smc import scenario
-    from smc.app.export import collect, commanded, tracking_error
     from smc.launch import launcher
-    from smc_services.recorder.mcap_log import read_mcap
 
     with TemporaryDirectory() as d:
-        t0, stolen0 = time.perf_counter(), machine.stolen()
+        t0, stolen0, cpu0 = time.perf_counter(), machine.stolen(), machine.mine()
         launch = launcher.run(scenario.load("bimodal"), Path(d), vehicles=vehicles,
                               speed=speed, duration=duration, mission="bench", live=live)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, machine.mine() - cpu0
         stolen = (machine.stolen() - stolen0) / wall / os.cpu_count()
-        sc, messages = read_mcap(launch.mcap)
+        kept = flown(launch.mcap, vehicles, duration)
+    return dict(kept, wall=wall, rtf_total=duration / wall, mission_wall=duration / speed,
+                stolen=stolen, cpu=cpu)
+
+
+def flown(mcap, vehicles: int, duration: float) -> dict:
+    """What a mission's log kept of it: replans, the fewest states of any vehicle up to
+    `duration` (not those of the landing), each against what was due, and the worst
+    vehicle's tracking error p99 (ft) after its first 5 s."""
+    from smc.app.export import collect, commanded, tracking_error
+    from smc_services.recorder.mcap_log import read_mcap
+
+    sc, messages = read_mcap(mcap)
     tracks, commands, status = collect(messages)
-    states = min(len(a) for a in tracks.by_vehicle.values()) if tracks.by_vehicle else 0
+    per_vehicle = [int(np.sum(tracks.by_vehicle[i][:, 0] <= duration + 1e-9))
+                   if i in tracks.by_vehicle else 0 for i in range(vehicles)]
     err = tracking_error(tracks, commanded(tracks, commands, sc.vehicle_sim.latency))
     p99 = max(np.percentile(e[e[:, 0] > 5, 1], 99) for e in err.values()) if err else np.nan
-    return {"wall": wall, "rtf_total": duration / wall, "mission_wall": duration / speed,
-            "replans": status[-1].replans if status else 0,
-            "replans_expected": int(duration), "states": states,
-            "states_expected": int(duration * 10) + 1, "tracking_p99": p99,
-            "stolen": stolen}
+    return {"replans": status[-1].replans if status else 0,
+            "replans_due": int(duration / sc.mission.replan_period),
+            "states": min(per_vehicle),
+            "states_due": int(duration * sc.vehicle_sim.state_rate) + 1,
+            "tracking_p99": p99}
 
 
 def restarts(speed: float = 20.0) -> dict:
@@ -316,12 +327,12 @@ def main(argv: list[str] | None = None) -> int:
           f"{'met' if med <= 1 else 'missed'}")
     for speed in (50.0, 100.0):
         r = run_rtf(speed=speed)
-        kept = (r["replans"] >= 0.95 * r["replans_expected"]
-                and r["states"] >= 0.95 * r["states_expected"])
+        kept = (r["replans"] >= 0.95 * r["replans_due"]
+                and r["states"] >= 0.95 * r["states_due"])
         print(f"smc run at x{speed:g}: mission phase {r['mission_wall']:.0f} s wall, "
               f"{r['wall']:.1f} s with start-up and shutdown ({r['rtf_total']:.0f}x end to "
-              f"end); replans {r['replans']}/{r['replans_expected']}, "
-              f"states per vehicle {r['states']}/{r['states_expected']}, tracking p99 "
+              f"end); replans {r['replans']}/{r['replans_due']}, "
+              f"states per vehicle {r['states']}/{r['states_due']}, tracking p99 "
               f"{r['tracking_p99']:.2f}: {'kept up' if kept else 'fell behind'}; "
               f"goal 50x: {'met' if kept and speed >= 50 else 'not met'}")
     from smc.app.scale_bench import report as one_process_fleets
@@ -332,12 +343,14 @@ def main(argv: list[str] | None = None) -> int:
     fleet_hosts()  # --per-host against a process per vehicle (smc.app.fleet_bench)
     from smc.app.live_bench import cost_line, live_cost
 
-    for rows in (live_cost(10.0), live_cost(20.0, pairs=2)):  # x20 saturates the 2 cores
+    # x50: the mission alone takes most of the 2 cores
+    for rows in (live_cost(10.0), live_cost(20.0, pairs=2), live_cost(50.0, pairs=2)):
         for r in rows:
             print(f"smc run at x{r['speed']:g}, {r['how']}: replans {r['replans']}/"
-                  f"{r['replans_expected']}, states per vehicle {r['states']}/"
-                  f"{r['states_expected']}, tracking p99 {r['tracking_p99']:.2f} ft, "
-                  f"{r['wall']:.1f} s wall, the host took {100 * r['stolen']:.0f} % of the "
+                  f"{r['replans_due']}, states per vehicle {r['states']}/"
+                  f"{r['states_due']}, tracking p99 {r['tracking_p99']:.2f} ft, "
+                  f"{r['wall']:.1f} s wall, {r['cpu']:.1f} CPU s, the host took "
+                  f"{100 * r['stolen']:.0f} % of the "
                   "cores" + (f"; the client got {r['frames']} messages "
                              f"({r['mb']:.1f} MB)" if "frames" in r else ""))
         print(cost_line(rows))

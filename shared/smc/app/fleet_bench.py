@@ -29,12 +29,9 @@ def kept(vehicles: int, speed: float, duration: float, per_host: int = 1,
     """`smc run` of `scenario` with `vehicles` at `speed` for `duration` mission s, each
     vehicle-sim and atr-sensor process hosting `per_host` vehicles: replans, the fewest
     states of any vehicle, each against what was due, tracking p99, wall s."""
-    import numpy as np
-
     from smc import scenario as scenarios
-    from smc.app.export import collect, commanded, tracking_error
+    from smc.app.benchmarks import flown
     from smc.launch import launcher
-    from smc_services.recorder.mcap_log import read_mcap
 
     load, busy0, mine0, stolen0 = (os.getloadavg()[0], machine.busy(), machine.mine(),
                                   machine.stolen())
@@ -47,20 +44,11 @@ def kept(vehicles: int, speed: float, duration: float, per_host: int = 1,
         cpu, busy = machine.mine() - mine0, machine.busy() - busy0
         took = machine.stolen() - stolen0
         processes = len(launch.procs)
-        sc, messages = read_mcap(launch.mcap)
-    tracks, commands, status = collect(messages)
-    per_vehicle = [int(np.sum(tracks.by_vehicle[i][:, 0] <= duration + 1e-9))  # not landing
-                   if i in tracks.by_vehicle else 0 for i in range(vehicles)]
-    err = tracking_error(tracks, commanded(tracks, commands, sc.vehicle_sim.latency))
-    p99 = max(np.percentile(e[e[:, 0] > 5, 1], 99) for e in err.values()) if err else np.nan
-    return {"vehicles": vehicles, "speed": speed, "per_host": per_host, "wall": wall,
-            "processes": processes, "load": load, "cpu": cpu,
-            "others": max(0.0, busy - cpu) / wall if busy == busy else math.nan,
-            "stolen": took / wall / os.cpu_count(),
-            "replans": status[-1].replans if status else 0,
-            "replans_due": int(duration / sc.mission.replan_period),
-            "states": min(per_vehicle), "states_due": int(duration * sc.vehicle_sim.state_rate)
-            + 1, "tracking_p99": p99}
+        kept = flown(launch.mcap, vehicles, duration)
+    return dict(kept, vehicles=vehicles, speed=speed, per_host=per_host, wall=wall,
+                processes=processes, load=load, cpu=cpu,
+                others=max(0.0, busy - cpu) / wall if busy == busy else math.nan,
+                stolen=took / wall / os.cpu_count())
 
 
 def line(r: dict) -> str:

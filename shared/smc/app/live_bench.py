@@ -40,21 +40,26 @@ def live_cost(speed: float = 20.0, vehicles: int = 4, duration: float = 600.0,
 
 
 def cost_line(rows: list[dict]) -> str:
-    """What the view cost, from live_cost's rows at one speed: the states kept with it
-    minus without, pair by pair (each pair's two runs back to back), with the share of the
-    cores the host took in each run of the pair (a starved run loses states whatever it
-    runs: smc.app.machine), against the spread of the runs without it."""
+    """What the view cost, from live_cost's rows at one speed: the states and the replans
+    kept with it minus without, pair by pair (each pair's two runs back to back), with the
+    share of the cores the host took in each run of the pair (a starved run loses states
+    whatever it runs: smc.app.machine), against the spread of the runs without it; and the
+    tracking error p99 of either."""
     pairs = [rows[k:k + 2] for k in range(0, len(rows) - 1, 2)]
-    said = []
+    said, replans = [], []
     for p in pairs:
         live, bare = (next(r for r in p if ("frames" in r) == w) for w in (True, False))
         d = live["states"] - bare["states"]
-        said.append(f"{d:+d} ({100 * d / live['states_expected']:+.1f} %; host took "
+        said.append(f"{d:+d} ({100 * d / live['states_due']:+.1f} %; host took "
                     f"{100 * bare['stolen']:.0f} / {100 * live['stolen']:.0f} %)")
+        replans.append(f"{live['replans'] - bare['replans']:+d}")
     bare = [r["states"] for r in rows if "frames" not in r]
+    p99 = {w: [r["tracking_p99"] for r in rows if ("frames" in r) == w] for w in (True, False)}
     return (f"live view at x{rows[0]['speed']:g}: states kept with it minus without, pair "
             f"by pair: {', '.join(said)}; the runs without it spread over "
-            f"{max(bare) - min(bare)} states")
+            f"{max(bare) - min(bare)} states; replans with minus without {', '.join(replans)}"
+            f"; tracking p99 {min(p99[True]):.2f}-{max(p99[True]):.2f} ft with it, "
+            f"{min(p99[False]):.2f}-{max(p99[False]):.2f} ft without")
 
 
 class _Client:
