@@ -1,5 +1,5 @@
-"""Shared fixtures: shipped scenarios, the same scenario rescaled and shifted, and the
-reaping of what a test started."""
+"""Shared fixtures: shipped scenarios, the same scenario rescaled and shifted, a Zenoh peer
+session, and the reaping of what a test started."""
 
 from __future__ import annotations
 
@@ -17,6 +17,18 @@ def reap(tmp_path):
     started: list = []
     yield started
     kill_left(tmp_path, started)
+
+
+@pytest.fixture
+def peer_session():
+    """A Zenoh peer session of this process on a free loopback port, no scouting: the
+    adapter's tests without a router."""
+    from smc.runtime import zenoh_bus as zb
+
+    cfg = zb.base_config("peer")
+    cfg["listen"] = {"endpoints": ["tcp/127.0.0.1:0"]}
+    with zb.open_session(cfg) as s:
+        yield s
 
 
 @pytest.fixture(scope="session")

@@ -20,14 +20,6 @@ def state(i: int, t: float) -> VehicleState:
                         turn_rate=0.0)
 
 
-@pytest.fixture
-def session():
-    cfg = zb.base_config("peer")
-    cfg["listen"] = {"endpoints": ["tcp/127.0.0.1:0"]}
-    with zb.open_session(cfg) as s:
-        yield s
-
-
 def running(loop: EventLoop):
     stop = threading.Event()
     thread = threading.Thread(target=loop.run, args=(stop,), daemon=True)
@@ -36,9 +28,9 @@ def running(loop: EventLoop):
 
 
 @pytest.mark.zenoh
-def test_every_sample_is_handed_on_once_in_order_on_the_loop_and_a_bad_one_counted(session):
+def test_every_sample_is_handed_on_once_in_order_on_the_loop_and_a_bad_one_counted(peer_session):
     loop = EventLoop()
-    bus = zb.ZenohBus(session, loop)
+    bus = zb.ZenohBus(peer_session, loop)
     got, threads = [], set()
 
     def handler(key, msg):
@@ -47,7 +39,7 @@ def test_every_sample_is_handed_on_once_in_order_on_the_loop_and_a_bad_one_count
 
     bus.subscribe("smc/batched/vehicle/*/state", VehicleState, handler, batched=True)
     stop, thread = running(loop)
-    pubs = [session.declare_publisher(k) for k in KEYS]  # plain Zenoh publishers
+    pubs = [peer_session.declare_publisher(k) for k in KEYS]  # plain Zenoh publishers
     codec = Codec()
     for n in range(1000):
         for i, pub in enumerate(pubs):
@@ -69,12 +61,12 @@ def test_every_sample_is_handed_on_once_in_order_on_the_loop_and_a_bad_one_count
 
 
 @pytest.mark.zenoh
-def test_what_waits_when_the_loop_stops_is_handed_on_by_its_drain(session):
+def test_what_waits_when_the_loop_stops_is_handed_on_by_its_drain(peer_session):
     loop = EventLoop()  # never run: everything still waits in Zenoh's ring
-    bus = zb.ZenohBus(session, loop)
+    bus = zb.ZenohBus(peer_session, loop)
     got = []
     bus.subscribe(KEYS[0], VehicleState, lambda k, m: got.append(m.t), batched=True)
-    pub, codec = session.declare_publisher(KEYS[0]), Codec()
+    pub, codec = peer_session.declare_publisher(KEYS[0]), Codec()
     for n in range(300):
         pub.put(codec.encode(state(0, float(n))))
     time.sleep(0.5)
@@ -87,13 +79,13 @@ def test_what_waits_when_the_loop_stops_is_handed_on_by_its_drain(session):
 
 
 @pytest.mark.zenoh
-def test_a_ring_that_overflowed_is_counted_and_keeps_the_newest(session):
+def test_a_ring_that_overflowed_is_counted_and_keeps_the_newest(peer_session):
     loop = EventLoop()
-    bus = zb.ZenohBus(session, loop)
+    bus = zb.ZenohBus(peer_session, loop)
     got = []
     bus.subscribe(KEYS[0], VehicleState, lambda k, m: got.append(m.t), backlog=8,
                   batched=True)
-    pub, codec = session.declare_publisher(KEYS[0]), Codec()
+    pub, codec = peer_session.declare_publisher(KEYS[0]), Codec()
     for n in range(100):
         pub.put(codec.encode(state(0, float(n))))
     time.sleep(0.5)

@@ -66,14 +66,6 @@ class Probe(Service):
         self.calls.append("stop")
 
 
-@pytest.fixture
-def session():
-    cfg = zb.base_config("peer")
-    cfg["listen"] = {"endpoints": ["tcp/127.0.0.1:0"]}
-    with zb.open_session(cfg) as s:
-        yield s
-
-
 class Harness:
     """A loop, a publisher and a liveliness watcher on the session; runs made on it."""
 
@@ -108,8 +100,8 @@ class Harness:
 
 
 @pytest.fixture
-def harness(session, tmp_path):
-    h = Harness(session, tmp_path)
+def harness(peer_session, tmp_path):
+    h = Harness(peer_session, tmp_path)
     yield h
     h.close()
 

@@ -119,9 +119,9 @@ def test_states_the_limit_drops_from_a_burst_are_recovered_by_a_subscriber_that_
     """Two states that reach the router closer than its limit (a busy sender's or router's
     threads send or read them together) lose the second. The simulator keeps its states
     with history (roles: vehicle-sim's kept keys); the recorder's subscription recovers
-    (Bus.subscribe(recover=True)), and so does a plain zenoh-ext advanced subscriber: each
-    gets every state of a burst once, in order, while a plain subscriber gets what the
-    limit let through."""
+    (Bus.subscribe(recover=True), batched as the recorder's or not), and so does a plain
+    zenoh-ext advanced subscriber: each gets every state of a burst once, in order, while a
+    plain subscriber gets what the limit let through."""
     import zenoh.ext
 
     from smc.messages import Codec, VehicleState
@@ -132,7 +132,7 @@ def test_states_the_limit_drops_from_a_burst_are_recovered_by_a_subscriber_that_
     assert KEYS.state(0) in roles.role("vehicle-sim").kept(KEYS, 0)
     history = round(STATE_HISTORY * sc.vehicle_sim.state_rate)
     key, n = KEYS.state(0), history
-    plain, adv, ours = [], [], []
+    plain, adv, ours, batched = [], [], [], []
     with ExitStack() as stack:
         endpoint = limited_router(stack, tmp_path, sc)
         sender, listener = (stack.enter_context(zb.open_session(zb.client_config(endpoint)))
@@ -150,6 +150,8 @@ def test_states_the_limit_drops_from_a_burst_are_recovered_by_a_subscriber_that_
         loop, stop = EventLoop(), threading.Event()
         bus = zb.ZenohBus(listener, loop)
         bus.subscribe(key, VehicleState, lambda k, m: ours.append(m.t), recover=True)
+        bus.subscribe(key, VehicleState, lambda k, m: batched.append(m.t), recover=True,
+                      batched=True)
         runner = threading.Thread(target=loop.run, args=(stop,))
         runner.start()
         stack.callback(runner.join, 5)
@@ -163,10 +165,11 @@ def test_states_the_limit_drops_from_a_burst_are_recovered_by_a_subscriber_that_
             pub.publish(key, VehicleState(vehicle=0, t=0.1 * i, x=1.0, y=2.0, z=75.0,
                                           heading=0.0, speed=10.0, turn_rate=0.0))
         deadline = time.monotonic() + 10
-        while (len(adv) < n or len(ours) < n) and time.monotonic() < deadline:
+        while min(len(adv), len(ours), len(batched)) < n and time.monotonic() < deadline:
             time.sleep(0.1)  # the heartbeat (1 s) tells them of the last ones
         time.sleep(0.5)  # and nothing more comes
     want = [0.1 * i for i in range(n)]
     assert len(plain) < n / 2  # the limit dropped most of the burst
     assert adv == pytest.approx(want)  # each once, in order
     assert ours == pytest.approx(want)
+    assert batched == pytest.approx(want)

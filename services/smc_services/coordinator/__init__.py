@@ -1,6 +1,6 @@
 """coordinator: shared-coverage SMC for every live vehicle, from their reported states.
 
-    subscribes  smc/<m>/vehicle/*/state          VehicleState (feedback, sec. III.B)
+    subscribes  smc/<m>/vehicle/*/state          VehicleState (feedback, sec. III.B), batched
                 smc/<m>/fusion/targets           TargetBeliefs (the adapted prior, later)
                 smc/<m>/vehicle/*/autopilot      AutopilotReport (vehicles flown through
                                                  MAVLink: into MissionStatus)
@@ -90,7 +90,9 @@ class Coordinator(Service):
         self.reports = ReportOrder(m.scenario.coordinator.reorder_window, MAX_SAMPLE_GAP)
         self._every = max(1, int(round(1.0 / (COMMAND_RATE * m.dt))))
         k = ctx.keys
-        ctx.bus.subscribe(k.state(), VehicleState, self.gated(ctx.gates.state, self.on_state))
+        # every state is coverage, planned on once a period: batched (less CPU a state)
+        ctx.bus.subscribe(k.state(), VehicleState, self.gated(ctx.gates.state, self.on_state),
+                          batched=True)
         ctx.bus.subscribe(k.targets(), TargetBeliefs,
                           self.gated(ctx.gates.beliefs, self.on_beliefs))
         ctx.bus.subscribe(k.autopilot(), AutopilotReport,

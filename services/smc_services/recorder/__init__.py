@@ -1,6 +1,7 @@
 """recorder: every message of the mission into a log (MCAP, readable by Foxglove).
 
-    subscribes  smc/<m>/**                       every valid message (on board: recorded.py)
+    subscribes  smc/<m>/**                       every valid message (on board: recorded.py),
+                                                 batched and recovering (Bus.subscribe)
                 liveliness smc/<m>/alive/**      joins and leaves, as `alive` events
     publishes   smc/<m>/health/recorder/<id>     Health: what it dropped, once a second
     writes      an MCAP log (option `path`), from the go: one channel per key, JSON messages
@@ -48,8 +49,9 @@ __all__ = ["MAX_LOG_MB", "MAX_SEGMENT_MB", "McapSink", "MemorySink", "Recorder"]
 
 MAX_SEGMENT_MB = 256.0  # a segment past this is closed, the next one begun
 MAX_LOG_MB = 4096.0  # every segment of the log together, earlier missions' included
-BACKLOG = 2048  # messages of one key that may wait for it: 10 s of a vehicle's states at
-# x20 (the default, 16, lost a tenth of a second of them when its loop stalled, loaded)
+BACKLOG = 65536  # messages, of every key together, that may wait for it (batched: in
+# Zenoh's ring): 16 s of 4 vehicles' states and true poses at x50 (a per-key mailbox of 16
+# lost a tenth of a second of them when its loop stalled, loaded)
 EARLY_MAX = 10_000  # what is kept of what comes before the go, to be written at it
 LOG_FULL = "not written: the log is full (max_log_mb)"
 EARLY_FULL = f"not written: more than {EARLY_MAX} before the start"
@@ -75,7 +77,8 @@ class Recorder(Service):
         self.drawn: FoxgloveChannels | None = None  # the log's Foxglove channels
         self.recorded = recorded(ctx.keys, ctx.options.get("vehicle"), ctx.ident)
         for keyexpr in self.recorded.messages:  # every one: a stall's worth may wait
-            ctx.bus.subscribe(keyexpr, None, self.on_message, backlog=BACKLOG, recover=True)
+            ctx.bus.subscribe(keyexpr, None, self.on_message, backlog=BACKLOG, recover=True,
+                              batched=True)
         for keyexpr in self.recorded.alive:
             ctx.bus.watch_alive(keyexpr, self.on_alive)
 

@@ -84,7 +84,7 @@ class Viewer(Service):
         for key, kind in ((k.state(), VehicleState), (k.command(), TrajectoryCommand),
                           (k.look(), Look), (k.targets(), TargetBeliefs),
                           (k.status(), MissionStatus)):
-            sub(key, kind, self.on_message)
+            sub(key, kind, self.on_message, batched=True)  # drawn a few times a second
         sub(k.start(), MissionStart, self.view.update)
 
     def on_message(self, key: str, msg) -> None:

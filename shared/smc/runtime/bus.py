@@ -36,12 +36,18 @@ class Bus(ABC):
 
     @abstractmethod
     def subscribe(self, keyexpr: str, kind: type, handler: Handler, *,
-                  recover: bool = False, backlog: int | None = None) -> None:
+                  recover: bool = False, backlog: int | None = None,
+                  batched: bool = False) -> None:
         """Call handler(key, msg) for every valid message of `kind` on keys matching keyexpr.
         recover: also what a publisher that keeps history (declare_publisher) said while
         it was out of reach, once the link returns, in its order; a late message may then
         be older than ones already handled. backlog: how many messages of one key may wait
-        for a busy handler (default: the kind's; a recorder keeps a stall's worth)."""
+        for a busy handler (default: the kind's; a recorder keeps a stall's worth).
+        batched: for a subscriber of many messages that needs none of them at once (a
+        recorder; a coordinator that counts every state but plans once a period): they
+        may be handed on a few ms of wall time late, a batch at a time, for less CPU per
+        message (ZenohBus: they wait in Zenoh's own queue, `backlog` of all keys together;
+        here, as they come)."""
 
     def newest(self, key: str, kind: type, handler: Handler) -> Callable[[], None]:
         """For a service that wants only the newest message of `key`, and only now and then

@@ -28,6 +28,7 @@ class EventLoop:
         self._seq = itertools.count()
         self._lock = threading.Lock()
         self._running: int | None = None  # the thread in run()
+        self._sources: set[Callable[[], bool]] = set()
         self.errors = 0
 
     def post(self, fn: Callable, *args) -> None:
@@ -39,6 +40,29 @@ class EventLoop:
             heapq.heappush(self._timers, (wall, next(self._seq), fn))
         if threading.get_ident() != self._running:  # the loop itself looks before it waits
             self._q.put(None)  # wake the loop
+
+    def add_source(self, take: Callable[[], bool], period: float) -> None:
+        """A queue outside the loop that the loop empties now and then (Zenoh's own, where
+        samples wait without running any Python): take() handles some of what waits and
+        says whether more may. Called every `period` wall s; while it says more, again
+        after what was posted meanwhile (a backlog takes its turn with the rest); and by
+        drain() until it says none."""
+        def turn() -> None:
+            if take in self._sources:
+                more = False
+                try:
+                    more = take()
+                finally:
+                    if more:
+                        self.post(turn)
+                    else:
+                        self.call_at_wall(time.time() + period, turn)
+
+        self._sources.add(take)
+        self.call_at_wall(time.time() + period, turn)
+
+    def remove_source(self, take: Callable[[], bool]) -> None:
+        self._sources.discard(take)
 
     def run(self, stop: threading.Event) -> None:
         self._running = threading.get_ident()
@@ -66,19 +90,31 @@ class EventLoop:
                 self._call(*item)
 
     def drain(self, timeout: float) -> int:
-        """After run(): what is still queued (messages received before the stop), until
-        none is left or `timeout` wall seconds pass; timers no longer fire. Returns how
-        many callbacks it ran."""
+        """After run(): what is still queued (messages received before the stop, posted or
+        in a source), until none is left or `timeout` wall seconds pass; timers no longer
+        fire. Returns how many callbacks (and source turns that found some) it ran."""
         deadline, n = time.monotonic() + timeout, 0
         while time.monotonic() < deadline:
             try:
                 item = self._q.get_nowait()
             except queue.Empty:
-                return n
+                busy = [take for take in list(self._sources) if self._take(take)]
+                if not busy:
+                    return n
+                n += len(busy)
+                continue
             if item is not None:
                 self._call(*item)
                 n += 1
         return n
+
+    def _take(self, take: Callable[[], bool]) -> bool:
+        try:
+            return take()
+        except Exception:
+            self.errors += 1
+            log.exception("error in an event source (service keeps running)")
+            return False
 
     def _call(self, fn, args) -> None:
         try:

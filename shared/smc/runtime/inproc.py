@@ -194,8 +194,10 @@ class InProcBus(Bus):
         """Nothing to keep: the simulated network has no partitions to recover from."""
 
     def subscribe(self, keyexpr: str, kind: type, handler: Handler, *,
-                  recover: bool = False, backlog: int | None = None) -> None:
-        # recover: nothing to replay (no partitions; what `[network] loss` drops is lost)
+                  recover: bool = False, backlog: int | None = None,
+                  batched: bool = False) -> None:
+        # recover: nothing to replay (no partitions; what `[network] loss` drops is lost);
+        # batched: each as it comes (the simulation's order)
         self.sim._subscribe((keyexpr, kind, handler, self))
 
     def declare_queryable(self, key: str, answer: Answer) -> None:

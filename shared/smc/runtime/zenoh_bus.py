@@ -44,6 +44,9 @@ DEFAULT_DEPTH = 16
 RECOVER_DEPTH = 4096  # a recovering subscription's replay comes in one burst: room for it
 HEARTBEAT = 1.0  # s: a history keeper says its last seq if it changed (a lost last sample)
 BATCH = 64  # samples a loop turn takes from one mailbox before timers get a look in
+POLL = 0.002  # wall s between two looks at a batched subscription's ring (a state period
+# at x50)
+RING = 65536  # samples a batched subscription's ring holds, of all its keys together
 
 
 # -- configuration ----------------------------------------------------------------------
@@ -137,7 +140,8 @@ class ZenohBus(Bus):
         self.codec = Codec()
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._declared: list = []
-        self._boxes: list[tuple[type | None, Mailbox]] = []
+        self._boxes: list[tuple[type | None, Mailbox | _Ring]] = []
+        self._sources: list[Callable[[], bool]] = []  # batched subscriptions' takes
 
     def publish(self, key: str, msg) -> None:
         self.publish_raw(key, self.codec.encode(msg))
@@ -167,13 +171,17 @@ class ZenohBus(Bus):
             publisher_detection=True)
 
     def subscribe(self, keyexpr: str, kind: type | None, handler: Handler, *,
-                  recover: bool = False, backlog: int | None = None) -> None:
+                  recover: bool = False, backlog: int | None = None,
+                  batched: bool = False) -> None:
         """Samples are decoded where they arrive (what fails is counted there and never
         queued), then wait in a bounded mailbox (smc.runtime.mailbox) of DEPTH[kind] per
         key, served to the loop a batch at a time, keys in turn. recover: Zenoh's advanced
         subscriber asks an advanced publisher's cache for what it missed (a gap in its
         numbers, a heartbeat ahead, its token back after a partition) and hands it on in
-        the publisher's order, once each; a mailbox of RECOVER_DEPTH holds the replay."""
+        the publisher's order, once each; a mailbox of RECOVER_DEPTH holds the replay.
+        batched: `_batched`."""
+        if batched:
+            return self._batched(keyexpr, kind, handler, recover, backlog or RING)
         box = Mailbox(backlog or (RECOVER_DEPTH if recover else DEPTH.get(kind, DEFAULT_DEPTH)))
         self._boxes.append((kind, box))
         post, decode, call = self.loop.post, self.codec.decode, self.loop._call
@@ -191,13 +199,48 @@ class ZenohBus(Bus):
             if msg is not None and box.put(key, msg):
                 post(drain)
 
+        self._declared.append(self._subscriber(keyexpr, on_sample, recover))
+
+    def _batched(self, keyexpr: str, kind: type | None, handler: Handler, recover: bool,
+                 ring: int) -> None:
+        """The samples wait in Zenoh's own ring of `ring` (Rust: no Python runs as each
+        arrives, where a callback costs about 60 us of it, the GIL's hand-off most) and the
+        loop takes them every POLL s of wall time, BATCH at a time, in the order they came,
+        decoding each then. A full ring drops its oldest, uncounted by Zenoh: each run of
+        as many samples as it holds, taken without finding it empty (it may have been
+        full), is counted as an overflow."""
+        sub = self._subscriber(keyexpr, zenoh.handlers.RingChannel(ring), recover)
+        self._declared.append(sub)
+        seen = _Ring()
+        self._boxes.append((kind, seen))
+        decode, call, recv = self.codec.decode, self.loop._call, sub.try_recv
+
+        def take() -> bool:
+            for _ in range(BATCH):
+                sample = recv()
+                if sample is None:
+                    seen.run = 0
+                    return False
+                seen.run += 1
+                if seen.run == ring:  # as many as it holds without a pause: maybe full
+                    seen.dropped += 1
+                    seen.run = 0
+                key = str(sample.key_expr)
+                msg = decode(sample.payload.to_bytes(), kind, where=key)
+                if msg is not None:
+                    call(handler, (key, msg))
+            return True
+
+        self._sources.append(take)
+        self.loop.add_source(take, POLL)
+
+    def _subscriber(self, keyexpr: str, handler, recover: bool):
         if recover:
-            self._declared.append(zenoh.ext.declare_advanced_subscriber(
-                self.session, keyexpr, on_sample,
+            return zenoh.ext.declare_advanced_subscriber(
+                self.session, keyexpr, handler,
                 history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
-                recovery=zenoh.ext.RecoveryConfig(heartbeat=True)))
-        else:
-            self._declared.append(self.session.declare_subscriber(keyexpr, on_sample))
+                recovery=zenoh.ext.RecoveryConfig(heartbeat=True))
+        return self.session.declare_subscriber(keyexpr, handler)
 
     def newest(self, key: str, kind: type, handler: Handler) -> Callable[[], None]:
         """Zenoh keeps the newest sample of `key` (a ring channel of one), and fetch()
@@ -287,6 +330,9 @@ class ZenohBus(Bus):
 
     def close(self) -> None:
         """Undeclare everything (a callback subscriber left declared hangs the exit)."""
+        for take in self._sources:
+            self.loop.remove_source(take)
+        self._sources.clear()
         for obj in reversed(self._declared):
             try:
                 obj.undeclare()
@@ -300,3 +346,12 @@ class ZenohBus(Bus):
                 pass
         self._pubs.clear()
 
+
+
+class _Ring:
+    """What a batched subscription's ring is known to have dropped (mailbox-like)."""
+
+    def __init__(self) -> None:
+        self.dropped = 0  # runs of a whole ring's worth without a pause
+        self.superseded = 0
+        self.run = 0  # samples taken since it was last found empty
