@@ -358,3 +358,32 @@ def test_a_log_of_before_is_read_as_before(tmp_path, flown):
                             timeout=120)
     assert export.returncode == 0, export.stderr
     assert (tmp_path / "e" / "trajectory.csv").read_text().count("\n") > 300
+
+
+def test_a_journal_left_unchunked_is_mcap_that_mcaps_own_reader_reads(tmp_path, flown,
+                                                                      monkeypatch):
+    """The journal's messages are records packed by McapSink, not mcap's Writer: a journal
+    whose rewrite failed stays, finished, and mcap's reader takes every message on its
+    channel, in order (its summary: channels and schemas, no statistics)."""
+    sc, messages, _, start = flown
+
+    def broken(journal, out):
+        raise ValueError("no room")
+
+    monkeypatch.setattr("smc_services.recorder.chunked.compact", broken)
+    sink = McapSink(tmp_path / "mission.mcap", sc, "m", run=start.wall_start, speed=SPEED)
+    for t, key, msg in messages[:500]:
+        sink.write(t, key, msg)
+    sink.close()
+    with open(sink.path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        got = [(c.topic, m.sequence, json.loads(m.data)) for _, c, m in reader.iter_messages(
+            log_time_order=False)]
+    assert summary.statistics is None and summary.chunk_indexes == []
+    assert [(k, json.loads(msgspec.json.encode(m))) for _, k, m in messages[:500]] == \
+        [(topic, data) for topic, _, data in got]
+    seqs = defaultdict(list)
+    for topic, seq, _ in got:
+        seqs[topic].append(seq)
+    assert all(s == list(range(1, len(s) + 1)) for s in seqs.values())

@@ -10,7 +10,7 @@ import json
 from collections.abc import Callable
 
 from smc.mission import Mission
-from smc.view.model import MissionView, refused
+from smc.view.model import DRAWN, MissionView, refused
 from smc.view.scene import STATUS_SCHEMA, Scene
 
 # mission s between two drawings of each: the poses at a fifth of the state rate, the
@@ -37,8 +37,9 @@ class FoxgloveChannels:
         self._schemas: dict[type, tuple[str, bytes]] = {}
 
     def take(self, key: str, msg, now: float) -> None:
-        """A message the recorder heard at mission time `now`: drawn if it passes."""
-        if refused(self._gates, key, msg, now) is None:
+        """A message the recorder heard at mission time `now`: drawn if it passes (half
+        of what it hears, the true poses, is nothing a view draws)."""
+        if isinstance(msg, DRAWN) and refused(self._gates, key, msg, now) is None:
             self.view.update(key, msg)
 
     def timers(self, every, speed: float = 1.0) -> None:

@@ -20,10 +20,12 @@ from __future__ import annotations
 
 import logging
 import os
+import struct
 import time
 from pathlib import Path
 
 import msgspec
+from mcap.opcode import Opcode
 from mcap.writer import CompressionType, Writer
 
 from smc import scenario as scenarios
@@ -50,6 +52,11 @@ log = logging.getLogger(__name__)
 
 JSON_SCHEMA = "jsonschema"  # the schema encoding of the smc channels (messages: "json")
 RECORD_OVERHEAD = 96  # bytes: a message record's fields, and a channel record at its first
+# A Message record (MCAP spec): opcode, content length, channel id, sequence, log time and
+# publish time, then the data; written as one pack, not through mcap's Writer (a third of
+# what recording a message cost it)
+_MESSAGE = struct.Struct("<BQHIQQ")
+_MESSAGE_FIELDS = _MESSAGE.size - 9  # the content's fields before the data
 
 
 class McapSink:
@@ -60,9 +67,11 @@ class McapSink:
     Written through while it records: a journal, unchunked, every record handed to the
     kernel as it is written (the file flushed after each), so a SIGKILL loses nothing the
     recorder has handled; only the footer (the summary, an index that readers do without)
-    is missing then. At a clean close (and at each segment's end) the journal is rewritten
-    chunked, compressed and indexed (chunked.compact) beside it, and that replaces it:
-    smaller, and what a viewer seeks in. Never over an existing log: if `path` exists (an
+    is missing then. The journal's summary has no statistics (its messages are written as
+    records of their own, not through mcap's Writer, for speed). At a clean close (and at
+    each segment's end) the journal is rewritten chunked, compressed and indexed
+    (chunked.compact, statistics included) beside it, and that replaces it: smaller, and
+    what a viewer seeks in. Never over an existing log: if `path` exists (an
     earlier mission, or a recorder restarted during this one) it writes the next segment,
     LOG.1.mcap, LOG.2.mcap, ... (`log_segments`).
 
@@ -138,7 +147,10 @@ class McapSink:
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)  # exclusive
         self._file = os.fdopen(fd, "wb")  # noqa: SIM115 (closed in close())
         self.segments.append(path)
-        self._w = Writer(self._file, compression=CompressionType.NONE, use_chunking=False)
+        # no statistics in the journal's summary (its messages do not pass through the
+        # Writer); the chunked copy that replaces it has them
+        self._w = Writer(self._file, compression=CompressionType.NONE, use_chunking=False,
+                         use_statistics=False)
         self._w.start(profile="", library="smc-search")
         self._schemas: dict[tuple[str, str], int] = {}  # (name, encoding) -> id
         for cls in ALL_TYPES:
@@ -157,7 +169,8 @@ class McapSink:
         self._w.add_metadata(CLOCK_METADATA, self.clock.metadata())
         self._w.flush()
         self._file.flush()
-        self._header = self._file.tell()  # a segment's opening records; its summary is alike
+        self._header = self._size = self._file.tell()  # its opening records; its summary
+        # is alike. _size: the bytes written so far (tracked: tell() is a system call)
         self._closed = False
 
     def _register(self, schema: tuple[str, str, bytes]) -> int:
@@ -170,7 +183,7 @@ class McapSink:
              data: bytes) -> bool:
         if self._closed:
             return False
-        size, need = self._file.tell(), self._need(topic, schema, data)
+        size, need = self._size, self._need(topic, schema, data)
         if self.max_segment is not None and size + need > self.max_segment \
                 and size > self._header:  # a segment holds one message at least
             if not self._fits(need + 2 * self._header):  # this summary, the next header
@@ -185,10 +198,14 @@ class McapSink:
         if ch is None:
             ch = self._channels[topic, sid] = self._w.register_channel(
                 topic=topic, message_encoding=encoding, schema_id=sid)
+            self._w.flush()  # the channel's record (and a new schema's) before its messages
+            self._size = self._file.tell()
         seq = self._sequence[ch] = self._sequence.get(ch, 0) + 1
         ns = self.clock.log_time(t)
-        self._w.add_message(channel_id=ch, log_time=ns, publish_time=ns, data=data,
-                            sequence=seq)
+        record = _MESSAGE.pack(int(Opcode.MESSAGE), _MESSAGE_FIELDS + len(data), ch, seq, ns,
+                               ns) + data
+        self._file.write(record)
+        self._size += len(record)
         self._file.flush()  # written through: to the kernel now, not at a later flush
         return True
 
@@ -203,7 +220,7 @@ class McapSink:
     def _fits(self, more: int) -> bool:
         """Do `more` bytes, and this segment's summary, keep the log within max_log?"""
         return self.max_log is None or \
-            self._on_disk + self._file.tell() + self._header + more <= self.max_log
+            self._on_disk + self._size + self._header + more <= self.max_log
 
     def _drop(self) -> bool:
         self.dropped += 1

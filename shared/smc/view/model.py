@@ -32,6 +32,8 @@ from smc.targets import Target, ground_truth
 TRAIL_SECONDS = 90.0  # mission s of each vehicle's trail
 TRAIL_PERIOD = 1.0  # mission s between a trail's points
 LOOKS_KEPT = 6  # each vehicle's latest camera footprints
+# the messages a view takes (update); any other (a true pose, a Health) changes nothing
+DRAWN = (VehicleState, TrajectoryCommand, Look, TargetBeliefs, MissionStatus, MissionStart)
 
 
 @dataclass
