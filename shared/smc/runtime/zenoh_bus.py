@@ -347,7 +347,6 @@ class ZenohBus(Bus):
         self._pubs.clear()
 
 
-
 class _Ring:
     """What a batched subscription's ring is known to have dropped (mailbox-like)."""
 
