@@ -98,7 +98,7 @@ class EventLoop:
             try:
                 item = self._q.get_nowait()
             except queue.Empty:
-                busy = [take for take in list(self._sources) if self._take(take)]
+                busy = [take for take in list(self._sources) if self._call(take, ())]
                 if not busy:
                     return n
                 n += len(busy)
@@ -108,20 +108,14 @@ class EventLoop:
                 n += 1
         return n
 
-    def _take(self, take: Callable[[], bool]) -> bool:
+    def _call(self, fn, args):
+        """fn(*args)'s result; None if it raised (counted and logged)."""
         try:
-            return take()
-        except Exception:
-            self.errors += 1
-            log.exception("error in an event source (service keeps running)")
-            return False
-
-    def _call(self, fn, args) -> None:
-        try:
-            fn(*args)
+            return fn(*args)
         except Exception:  # a bug in a handler must not take the service down
             self.errors += 1
             log.exception("error in an event handler (service keeps running)")
+            return None
 
 
 class WallClock(Clock):

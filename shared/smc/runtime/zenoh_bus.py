@@ -247,14 +247,11 @@ class ZenohBus(Bus):
         decodes it, if one came since the last, and hands it to handler."""
         sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
         self._declared.append(sub)
-        decode = self.codec.decode
 
         def fetch() -> None:
             sample = sub.try_recv()
             if sample is not None:
-                msg = decode(sample.payload.to_bytes(), kind, where=key)
-                if msg is not None:
-                    handler(key, msg)
+                self._deliver(key, sample.payload.to_bytes(), kind, handler)
 
         return fetch
 
