@@ -14,6 +14,7 @@ scenario's `[region] units`, feet or metres; times are mission seconds.
 from __future__ import annotations
 
 import logging
+import operator
 from collections import Counter
 from typing import Annotated, Literal
 
@@ -122,7 +123,7 @@ class TrajectoryCommand(_Message, tag="trajectory_command/1"):
         for name in ("x", "y", "heading", "speed", "turn_rate"):
             if len(getattr(self, name)) != n:
                 raise ValueError(f"{name}: expected {n} samples like t")
-        if any(b <= a for a, b in zip(self.t, self.t[1:], strict=False)):
+        if any(map(operator.ge, self.t, self.t[1:])):  # some b <= a before it
             raise ValueError("t: expected strictly increasing times")
 
 

@@ -158,8 +158,8 @@ class VehicleSim(Service):
                 self._advance(first + j * period)
                 self._publish()
         self.report_health()
-        if self.t - self._saved_t >= CHECKPOINT_PERIOD:
-            self._checkpoint()
+        if self.ctx.state is not None and self.t - self._saved_t >= CHECKPOINT_PERIOD:
+            self._checkpoint()  # (without a state folder nothing to build)
 
     def _advance(self, t_end: float) -> None:
         """Fly from self.t to t_end, taking up pending commands as they become active."""

@@ -116,7 +116,7 @@ def _sim_services(mission, out: Path, bar, live: int | None, speed: float | None
         sm.sim.pace(speed)
     timings["start-up"], t0 = _process_age(), time.perf_counter()
     sm.run_until(mission.duration, progress=lambda t: bar.update(round(t) - bar.n),
-                 step=10.0 if live is None and speed is None else 0.5)
+                 step=1.0 if live is None and speed is None else 0.5, freeze=True)
     sm.stop()
     timings["loop"], t0 = time.perf_counter() - t0, time.perf_counter()
     from smc.app.export import write_outputs  # after the loop: its imports are not start-up

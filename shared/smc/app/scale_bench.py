@@ -22,7 +22,7 @@ t0 = time.perf_counter()
 sm = build(m)
 freeze_gc()  # as smc sim does
 t1 = time.perf_counter()
-sm.run_until(duration)
+sm.run_until(duration, step=1.0, freeze=True)  # as smc sim does
 t2 = time.perf_counter()
 states = sum(1 for _, key, _ in sm.sink.messages if key.endswith("/state"))
 print(json.dumps(dict(vehicles=n, duration=duration, build=t1 - t0, wall=t2 - t1,

@@ -130,9 +130,19 @@ class SimulatedMission:
             self.sim.schedule(f.t, getattr(self, f.action), f.role, f.ident)
 
     def run_until(self, t: float, progress: Callable[[float], None] | None = None,
-                  step: float = 10.0) -> None:
+                  step: float = 10.0, freeze: bool = False) -> None:
+        """Run to mission time t in steps of `step` s, `progress` after each.
+
+        freeze (a process that runs one simulation, as `smc sim`, after freeze_gc): what
+        the run keeps is frozen out of the cyclic GC after each step too. The recorder's
+        log grows by ~10^4 lists a second at 1,000 vehicles (the commands' samples), which
+        full passes walked again and again, while no pass over a run found anything to
+        collect. 1,000 vehicles, 30 s: the passes took 4.3 s; frozen every 10 s of the
+        mission 3.3 s, every second (`smc sim`'s step) 1.4 s."""
         while self.sim.t < t:
             self.sim.run_until(min(t, self.sim.t + step))
+            if freeze:
+                gc.freeze()
             if progress is not None:
                 progress(self.sim.t)
 
@@ -151,7 +161,8 @@ def freeze_gc() -> None:
     Nothing is collected first: `smc sim` runs its start-up with the GC off (missions.sim),
     and a collection here found 2,000-3,100 unreachable objects of 130,000-160,000
     (bimodal, search, crowded) for 50-140 ms of start-up; they stay, frozen with the rest.
-    The GC is on again after this.
+    The GC is on again after this (and the run's own keep is frozen as it goes:
+    SimulatedMission.run_until's freeze).
     """
     gc.freeze()
     gc.enable()

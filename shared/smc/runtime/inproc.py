@@ -96,20 +96,29 @@ class Simulation:
             routes = self._route_cache[key] = self._routes(key)
         parts = key.split("/", 3)
         physical = len(parts) > 2 and parts[2] == "sim"  # smc/<m>/sim/...: the world itself
+        decoded = [None]  # shared by the deliveries of these bytes (_deliver)
         for _, kind, handler, bus in routes:
             if physical:
-                self.schedule(self.t, self._deliver, bus, key, data, kind, handler)
+                self.schedule(self.t, self._deliver, bus, key, data, kind, handler, decoded)
                 continue
             if self.loss and self._rng.random() < self.loss:
                 self.dropped += 1
                 continue
             d = self.delay + (self._rng.uniform(0, self.jitter) if self.jitter else 0.0)
-            self.schedule(self.t + d, self._deliver, bus, key, data, kind, handler)
+            self.schedule(self.t + d, self._deliver, bus, key, data, kind, handler, decoded)
 
-    def _deliver(self, bus: InProcBus, key: str, data: bytes, kind: type, handler) -> None:
+    def _deliver(self, bus: InProcBus, key: str, data: bytes, kind: type, handler,
+                 decoded: list | None = None) -> None:
+        """Decode `data` as `kind` and hand it to the handler. The same bytes decode to the
+        same immutable message for every subscriber of that kind (or of any): decoded once,
+        in `decoded`, and shared. What fails is decoded (and counted) by each bus anew."""
         if bus.closed:
             return
-        msg = bus.codec.decode(data, kind, where=key)
+        msg = decoded[0] if decoded else None
+        if msg is None or not (kind is None or type(msg) is kind):
+            msg = bus.codec.decode(data, kind, where=key)
+            if msg is not None and decoded is not None:
+                decoded[0] = msg
         if msg is not None:
             self.delivered += 1
             handler(key, msg)
