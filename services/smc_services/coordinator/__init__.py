@@ -57,7 +57,7 @@ from smc.runtime import checkpoint, roles
 from smc.runtime.bus import key_id
 from smc.runtime.service import Context, Service
 from smc.vehicles import TeamState
-from smc_services.coordinator.prediction import predict
+from smc_services.coordinator.prediction import predict_team
 from smc_services.coordinator.report_order import ReportOrder
 
 COMMAND_RATE = 10.0  # Hz of the samples in a trajectory command
@@ -237,9 +237,7 @@ class Coordinator(Service):
         # each report carried to now, along the vehicle's command: the plan starts from
         # where the vehicles are, however late their reports came
         tol = self.ctx.mission.limits.v_max  # one second of flight off its command at most
-        now_states = [predict(s, self.sent.get(i), now, tol) for i, s in zip(ids, sts,
-                                                                             strict=True)]
-        state = TeamState(*(np.array(c) for c in zip(*now_states, strict=True)))
+        state = TeamState(*predict_team(sts, [self.sent.get(i) for i in ids], now, tol))
         z = [self._layer(i) for i in ids]
         z_now = np.array([s.z for s in sts])
         plan = self.planner.plan(state, self._coverage_now(), z, t0=now, ids=ids, z0=z_now)
@@ -248,12 +246,13 @@ class Coordinator(Service):
         keep = list(range(0, n, self._every))
         if keep[-1] != n - 1:
             keep.append(n - 1)
+        t = plan.t[keep].tolist()
+        x, y, heading, speed, turn_rate = (a[keep].T.tolist() for a in (
+            plan.x, plan.y, plan.heading, plan.speed, plan.turn_rate))  # a list a vehicle
         for j, i in enumerate(ids):
             cmd = self.sent[i] = TrajectoryCommand(
-                vehicle=i, seq=self.seq, issued=now, t=plan.t[keep].tolist(),
-                x=plan.x[keep, j].tolist(), y=plan.y[keep, j].tolist(),
-                heading=plan.heading[keep, j].tolist(), speed=plan.speed[keep, j].tolist(),
-                turn_rate=plan.turn_rate[keep, j].tolist(), z=z[j])
+                vehicle=i, seq=self.seq, issued=now, t=t.copy(), x=x[j], y=y[j],
+                heading=heading[j], speed=speed[j], turn_rate=turn_rate[j], z=z[j])
             self.ctx.bus.publish(self.ctx.keys.command(i), cmd)
         self.seq += 1
         self.replans += 1

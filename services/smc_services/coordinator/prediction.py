@@ -22,16 +22,62 @@ def predict(st: VehicleState, cmd: TrajectoryCommand | None, now: float,
 
     Along `cmd` if it spans [st.t, now] and the report is within `tolerance` of it at
     st.t (the vehicle is flying it), else straight ahead at the reported speed."""
-    lag = now - st.t
-    if lag <= 0:
-        return st.x, st.y, st.heading, st.speed, st.turn_rate
-    if cmd is not None and len(cmd.t) >= 2 and cmd.t[0] <= st.t and now <= cmd.t[-1]:
-        t = np.asarray(cmd.t)
-        (x0, x1), (y0, y1) = np.interp([st.t, now], t, cmd.x), np.interp([st.t, now], t, cmd.y)
-        if math.hypot(st.x - x0, st.y - y0) <= tolerance:
-            h0, h1 = np.interp([st.t, now], t, np.unwrap(cmd.heading))
-            heading = wrap(st.heading + h1 - h0)
-            return (st.x + x1 - x0, st.y + y1 - y0, heading,
-                    float(np.interp(now, t, cmd.speed)), float(np.interp(now, t, cmd.turn_rate)))
-    return (st.x + st.speed * math.cos(st.heading) * lag,
-            st.y + st.speed * math.sin(st.heading) * lag, st.heading, st.speed, st.turn_rate)
+    return tuple(float(a[0]) for a in predict_team([st], [cmd], now, tolerance))
+
+
+def predict_team(sts: list[VehicleState], cmds: list[TrajectoryCommand | None], now: float,
+                 tolerance: float) -> tuple[np.ndarray, ...]:
+    """predict() for each vehicle of a team, as arrays (x, y, heading, speed, turn rate):
+    the commands interpolated all at once, with np.interp's arithmetic."""
+    out = np.array([(s.x, s.y, s.heading, s.speed, s.turn_rate) for s in sts],
+                   dtype=float).reshape(len(sts), 5)
+    straight = np.array([now > s.t for s in sts], dtype=bool)  # unless along its command
+    along = [j for j, (s, c) in enumerate(zip(sts, cmds, strict=True))
+             if now > s.t and c is not None and len(c.t) >= 2 and c.t[0] <= s.t
+             and now <= c.t[-1]]
+    if along:
+        rows = [cmds[j] for j in along]
+        t = _padded([c.t for c in rows], math.inf)
+        at = np.array([sts[j].t for j in along]), np.full(len(along), now)
+        x0, x1 = (_interp_rows(t, _padded([c.x for c in rows]), a) for a in at)
+        y0, y1 = (_interp_rows(t, _padded([c.y for c in rows]), a) for a in at)
+        unwrapped = np.unwrap(_padded([c.heading for c in rows]), axis=1)
+        h0, h1 = (_interp_rows(t, unwrapped, a) for a in at)
+        p = out[along]
+        on = np.array([math.hypot(a, b) <= tolerance  # the vehicle is flying its command
+                       for a, b in zip((p[:, 0] - x0).tolist(), (p[:, 1] - y0).tolist(),
+                                       strict=True)], dtype=bool)
+        moved = np.column_stack((p[:, 0] + x1 - x0, p[:, 1] + y1 - y0,
+                                 wrap(p[:, 2] + h1 - h0),
+                                 _interp_rows(t, _padded([c.speed for c in rows]), at[1]),
+                                 _interp_rows(t, _padded([c.turn_rate for c in rows]), at[1])))
+        along = np.asarray(along)
+        out[along[on]] = moved[on]
+        straight[along[on]] = False
+    for j in np.flatnonzero(straight).tolist():  # straight ahead at the reported speed
+        s = sts[j]
+        lag = now - s.t
+        out[j, 0] = s.x + s.speed * math.cos(s.heading) * lag
+        out[j, 1] = s.y + s.speed * math.sin(s.heading) * lag
+    return tuple(out.T.copy())
+
+
+def _padded(rows: list[list[float]], fill: float | None = None) -> np.ndarray:
+    """Rows of samples as one array, the shorter ones padded with `fill` (default: their
+    last sample, which unwrap and interpolation leave alone)."""
+    n = max(map(len, rows))
+    if all(len(r) == n for r in rows):
+        return np.array(rows, dtype=float)
+    return np.array([r + [r[-1] if fill is None else fill] * (n - len(r)) for r in rows],
+                    dtype=float)
+
+
+def _interp_rows(xp: np.ndarray, fp: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """np.interp(x[r], xp[r], fp[r]) for each row r, x[r] within xp[r]'s span (padded with
+    inf): the same arithmetic, a knot's own value at a knot."""
+    r = np.arange(len(x))
+    last = np.isfinite(xp).sum(axis=1) - 1
+    j = np.minimum((xp <= x[:, None]).sum(axis=1) - 1, last - 1)  # xp[j] <= x <= xp[j+1]
+    x0, x1, f0, f1 = xp[r, j], xp[r, j + 1], fp[r, j], fp[r, j + 1]
+    y = (f1 - f0) / (x1 - x0) * (x - x0) + f0
+    return np.where(x == x0, f0, np.where(x == x1, f1, y))

@@ -11,6 +11,7 @@ the same coverage as if nothing had been late.
 from __future__ import annotations
 
 import bisect
+import itertools
 
 import numpy as np
 
@@ -44,39 +45,40 @@ class ReportOrder:
 
     def take(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The samples (x, y, dt) of every report at least `window` old: coverage now."""
-        out = []
+        chains = []
         for i, waiting in self._waiting.items():
             k = bisect.bisect_right(waiting, (now - self.window, np.inf, np.inf))
             if k:
-                out += self._chain(i, waiting[:k])
+                chains.append(self._chain(i, waiting[:k]))
                 self._last[i] = waiting[k - 1]
                 del waiting[:k]
-        return _arrays(out)
+        return self._samples(chains)
 
     def provisional(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The samples of the reports still waiting, in time order as known now."""
-        out = []
-        for i, waiting in self._waiting.items():
-            out += self._chain(i, waiting)
-        return _arrays(out)
+        return self._samples([self._chain(i, w) for i, w in self._waiting.items()])
 
     def drop(self, vehicle: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """A vehicle gone: its waiting reports as samples now, and its buffers cleared."""
-        out = self._chain(vehicle, self._waiting.pop(vehicle, []))
+        out = self._samples([self._chain(vehicle, self._waiting.pop(vehicle, []))])
         self._last.pop(vehicle, None)
-        return _arrays(out)
+        return out
 
-    def _chain(self, vehicle: int, reports: list[Report]) -> list[tuple[float, float, float]]:
-        """Samples from consecutive reports: each stands until the next (capped)."""
+    def _chain(self, vehicle: int, reports: list[Report]) -> list[Report]:
+        """A vehicle's consecutive reports, from the last one counted."""
         last = self._last.get(vehicle)
-        seq = ([last] if last is not None else []) + reports
-        return [(a[1], a[2], min(b[0] - a[0], self.max_gap))
-                for a, b in zip(seq[:-1], seq[1:], strict=True)]
+        return [last, *reports] if last is not None else reports
 
-
-def _arrays(samples) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    if not samples:
-        e = np.empty(0)
-        return e, e, e
-    x, y, dt = np.array(samples, dtype=float).T
-    return x, y, dt
+    def _samples(self, chains: list[list[Report]]) -> tuple[np.ndarray, np.ndarray,
+                                                             np.ndarray]:
+        """Samples (x, y, dt) from chains of reports, one array for all of them: each
+        report stands until the next of its chain (at most max_gap); a chain's last one
+        waits for its next."""
+        rows = np.array(list(itertools.chain.from_iterable(chains)), dtype=float)
+        if len(rows) == 0:
+            e = np.empty(0)
+            return e, e, e
+        starts = np.ones(len(rows), dtype=bool)  # every report but a chain's last
+        starts[np.cumsum([len(c) for c in chains]) - 1] = False
+        dt = np.minimum(np.diff(rows[:, 0]), self.max_gap)[starts[:-1]]
+        return rows[starts, 1], rows[starts, 2], dt
