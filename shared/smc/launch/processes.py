@@ -179,9 +179,12 @@ class Launch:
                 p.popen.wait()
 
     def stop_all(self) -> None:
-        order = [n for n, p in self.procs.items()
-                 if p.role in roles.BY_NAME and roles.role(p.role).per_vehicle]
-        order += [n for n in ("coordinator", "fusion") if n in self.procs]
+        # the ground's planners first, then the vehicles' services, together: a vehicle
+        # that went first could leave before the coordinator's last status, which then
+        # said the team had lost it
+        order = [n for n in ("coordinator", "fusion") if n in self.procs]
+        order += [n for n, p in self.procs.items()
+                  if p.role in roles.BY_NAME and roles.role(p.role).per_vehicle]
         self.stop(order)
         # then every other service (the viewer), and what stands in for an autopilot
         # (mavlink-sim): after its bridge, as a real aircraft outlives its companion computer
