@@ -38,19 +38,20 @@ def predict_team(sts: list[VehicleState], cmds: list[TrajectoryCommand | None], 
     if along:
         rows = [cmds[j] for j in along]
         t = _padded([c.t for c in rows], math.inf)
-        at = np.array([sts[j].t for j in along]), np.full(len(along), now)
-        x0, x1 = (_interp_rows(t, _padded([c.x for c in rows]), a) for a in at)
-        y0, y1 = (_interp_rows(t, _padded([c.y for c in rows]), a) for a in at)
+        then = _interpolation(t, np.array([sts[j].t for j in along]))  # at the reports
+        at_now = _interpolation(t, np.full(len(along), now))
+        x, y = _padded([c.x for c in rows]), _padded([c.y for c in rows])
+        x0, x1, y0, y1 = then(x), at_now(x), then(y), at_now(y)
         unwrapped = np.unwrap(_padded([c.heading for c in rows]), axis=1)
-        h0, h1 = (_interp_rows(t, unwrapped, a) for a in at)
+        h0, h1 = then(unwrapped), at_now(unwrapped)
         p = out[along]
         on = np.array([math.hypot(a, b) <= tolerance  # the vehicle is flying its command
                        for a, b in zip((p[:, 0] - x0).tolist(), (p[:, 1] - y0).tolist(),
                                        strict=True)], dtype=bool)
         moved = np.column_stack((p[:, 0] + x1 - x0, p[:, 1] + y1 - y0,
                                  wrap(p[:, 2] + h1 - h0),
-                                 _interp_rows(t, _padded([c.speed for c in rows]), at[1]),
-                                 _interp_rows(t, _padded([c.turn_rate for c in rows]), at[1])))
+                                 at_now(_padded([c.speed for c in rows])),
+                                 at_now(_padded([c.turn_rate for c in rows]))))
         along = np.asarray(along)
         out[along[on]] = moved[on]
         straight[along[on]] = False
@@ -72,12 +73,18 @@ def _padded(rows: list[list[float]], fill: float | None = None) -> np.ndarray:
                     dtype=float)
 
 
-def _interp_rows(xp: np.ndarray, fp: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """np.interp(x[r], xp[r], fp[r]) for each row r, x[r] within xp[r]'s span (padded with
-    inf): the same arithmetic, a knot's own value at a knot."""
+def _interpolation(xp: np.ndarray, x: np.ndarray):
+    """fp -> np.interp(x[r], xp[r], fp[r]) for each row r, x[r] within xp[r]'s span (xp
+    padded with inf): the knots found once for every fp; np.interp's arithmetic, a knot's
+    own value at a knot."""
     r = np.arange(len(x))
     last = np.isfinite(xp).sum(axis=1) - 1
     j = np.minimum((xp <= x[:, None]).sum(axis=1) - 1, last - 1)  # xp[j] <= x <= xp[j+1]
-    x0, x1, f0, f1 = xp[r, j], xp[r, j + 1], fp[r, j], fp[r, j + 1]
-    y = (f1 - f0) / (x1 - x0) * (x - x0) + f0
-    return np.where(x == x0, f0, np.where(x == x1, f1, y))
+    x0, x1 = xp[r, j], xp[r, j + 1]
+    on0, on1 = x == x0, x == x1
+
+    def at(fp: np.ndarray) -> np.ndarray:
+        f0, f1 = fp[r, j], fp[r, j + 1]
+        return np.where(on0, f0, np.where(on1, f1, (f1 - f0) / (x1 - x0) * (x - x0) + f0))
+
+    return at
