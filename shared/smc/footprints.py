@@ -26,20 +26,14 @@ CELLS = 40  # grid cells per axis
 SIGMAS = 3.0  # the grid spans the RLS estimate this many standard deviations, and R
 
 
-def posterior_moments(x_rls: np.ndarray, P_rls: np.ndarray, seen: np.ndarray,
-                      Q: np.ndarray, q: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
-    """(mean, covariance) of the posterior above; `seen` (n, 5): each detection's z_i,
-    its footprint's centre c_i and radius R_i; q: each detection's false-alarm
-    probability. The grid spans the RLS estimate (x_rls, P_rls) 3 sigma and R each way."""
+def log_likelihood(X: np.ndarray, Y: np.ndarray, seen: np.ndarray, Q: np.ndarray,
+                   q: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    """ln prod_i [(1 - q_i) N(z_i; x, Q_s) 1(|x - c_i| <= R_i) + q_i / (pi R_i^2)] at the
+    points (X, Y) (any shape), and whether some footprint covers each point (a target is
+    where one of the footprints saw it: some detection was its own)."""
     seen = np.asarray(seen, float).reshape(-1, 5)
-    x_rls = np.asarray(x_rls, float)
     zx, zy, cx, cy, radius = seen.T
-    half = SIGMAS * np.sqrt(np.diag(np.asarray(P_rls, float))) + radius.max()
-    step = 2 * half / CELLS
-    gx = x_rls[0] - half[0] + step[0] * (np.arange(CELLS) + 0.5)
-    gy = x_rls[1] - half[1] + step[1] * (np.arange(CELLS) + 0.5)
-    X, Y = np.meshgrid(gx, gy, indexing="ij")
-    X, Y = X[..., None], Y[..., None]
+    X, Y = np.asarray(X, float)[..., None], np.asarray(Y, float)[..., None]
     info = np.linalg.inv(Q)
     dx, dy = X - zx, Y - zy
     m2 = info[0, 0] * dx * dx + 2 * info[0, 1] * dx * dy + info[1, 1] * dy * dy
@@ -48,14 +42,27 @@ def posterior_moments(x_rls: np.ndarray, P_rls: np.ndarray, seen: np.ndarray,
     q = np.broadcast_to(np.asarray(q, float), zx.shape)
     like = np.where(inside, (1 - q) * norm * np.exp(-0.5 * m2), 0.0) + \
         q / (math.pi * radius * radius)  # a false alarm: uniform in its footprint
-    logw = np.log(like).sum(axis=-1)
-    # a target is where one of the footprints saw it (some detection was its own)
-    support = inside.any(axis=-1)
+    return np.log(like).sum(axis=-1), inside.any(axis=-1)
+
+
+def posterior_moments(x_rls: np.ndarray, P_rls: np.ndarray, seen: np.ndarray,
+                      Q: np.ndarray, q: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, covariance) of the posterior above; `seen` (n, 5): each detection's z_i,
+    its footprint's centre c_i and radius R_i; q: each detection's false-alarm
+    probability. The grid spans the RLS estimate (x_rls, P_rls) 3 sigma and R each way."""
+    seen = np.asarray(seen, float).reshape(-1, 5)
+    x_rls = np.asarray(x_rls, float)
+    radius = seen[:, 4]
+    half = SIGMAS * np.sqrt(np.diag(np.asarray(P_rls, float))) + radius.max()
+    step = 2 * half / CELLS
+    gx = x_rls[0] - half[0] + step[0] * (np.arange(CELLS) + 0.5)
+    gy = x_rls[1] - half[1] + step[1] * (np.arange(CELLS) + 0.5)
+    X, Y = np.meshgrid(gx, gy, indexing="ij")
+    logw, support = log_likelihood(X, Y, seen, Q, q)
     if support.any():
         logw = np.where(support, logw, -np.inf)
     w = np.exp(logw - logw.max())
     w /= w.sum()
-    X, Y = X[..., 0], Y[..., 0]
     mean = np.array([(w * X).sum(), (w * Y).sum()])
     ex, ey = X - mean[0], Y - mean[1]
     cell = np.diag(step * step) / 12.0  # a cell's own spread: never a zero covariance
