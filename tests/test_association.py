@@ -300,3 +300,69 @@ def test_a_track_confirmed_on_false_alarms_is_refuted_by_the_looks_that_follow(s
     looks_over(real, [(100.0, 100.0)], np.random.default_rng(seed), 200)
     confirmed = [t for t in real.tracks if t.status == CONFIRMED]
     assert len(confirmed) == 1 and real.refuted == 0
+
+
+def confirmed_pair(apart: float, shared: int = 0, both: int = 0):
+    """A tracker holding two confirmed tracks `apart` ft apart, each located to 5 ft
+    (P = 25 I), with `shared` looks that covered both, `both` of them detecting both."""
+    tr = tracker_for(scenario.load("search"))
+    cfg = tr.cfg
+    tracks = []
+    for ident, x in enumerate([(100.0, 100.0), (100.0 + apart, 100.0)]):
+        t = Track.start(ident, np.array(x), cfg.R)
+        for k in range(6 - 2 * ident):  # the first is the surer: more looks saw it
+            t.update_detection(sprt.llr_look(True, 0.7, cfg.p_fa), cfg.ln_a, cfg.ln_b,
+                               (ident, k), True)
+        for k in range(shared):
+            t.update_detection(sprt.llr_look(k < both, 0.7, cfg.p_fa), cfg.ln_a, cfg.ln_b,
+                               (9, k), k < both)
+        t.located = (np.array(x), 25.0 * np.eye(2))
+        tracks.append(t)
+    tr.tracks, tr._next = tracks, 2
+    assert [t.status for t in tracks] == [CONFIRMED, CONFIRMED]
+    return tr
+
+
+def test_a_target_split_in_two_tracks_is_shown_once_until_the_looks_say_two():
+    """25 ft apart at 5 ft each: Mahalanobis^2 12.5, beyond the merge gate (9.21), within
+    the doubt gate (18.42). Their positions cannot tell one target split in two from two
+    targets (docs/results.md); the looks that covered both can, with the confirmation's
+    odds: each look that detected both adds ln(0.49 / 0.01), each other ln(0.51 / 0.99)."""
+    def shown(*args):
+        tr = confirmed_pair(*args)
+        assert tr.merges == 0 and [t.status for t in tr.tracks] == [CONFIRMED] * 2
+        return tr.shown()
+
+    assert shown(25.0) == {0: CONFIRMED, 1: TENTATIVE}  # the surer one is shown
+    assert shown(25.0, 3) == {0: CONFIRMED, 1: TENTATIVE}  # 3 looks, each saw one at most
+    assert shown(25.0, 3, 1) == {0: CONFIRMED, 1: TENTATIVE}  # LLR 2.6 < ln A = 6.9
+    assert shown(25.0, 3, 2) == {0: CONFIRMED, 1: CONFIRMED}  # LLR 7.1: two targets
+    assert shown(35.0) == {0: CONFIRMED, 1: CONFIRMED}  # Mahalanobis^2 24.5: two
+    tr = confirmed_pair(25.0)
+    tr.tracks[0].status = TENTATIVE  # a tentative track hides no other
+    assert tr.shown() == {0: TENTATIVE, 1: CONFIRMED}
+
+
+def test_fusion_publishes_the_statuses_shown():
+    """What the operator reads (TargetBeliefs, on the bus) is Tracker.shown, not the
+    SPRT's status: a fusion on the in-process bus holding the split pair, a plain
+    subscriber beside it."""
+    from smc.messages import TargetBeliefs
+    from smc.mission import Mission
+    from smc.runtime.bus import Keys
+    from smc.runtime.inproc import Simulation
+    from smc.runtime.service import Context
+    from smc_services.fusion import Fusion
+
+    keys, sim = Keys("shown"), Simulation()
+    bus, clock = sim.node()
+    fusion = Fusion(Context(bus, clock, keys, Mission.from_scenario(
+        scenario.load("search"), vehicles=1), ident=0))
+    fusion.tracker = confirmed_pair(25.0)
+    reader, _ = sim.node()
+    got = []
+    reader.subscribe(keys.targets(), TargetBeliefs, lambda k, m: got.append(m))
+    sim.schedule(0.0, fusion.start)
+    sim.run_until(1.0)
+    assert got and [(b.track, b.status) for b in got[-1].tracks] == \
+        [(0, CONFIRMED), (1, TENTATIVE)]

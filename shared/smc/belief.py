@@ -12,7 +12,10 @@ combined; while the looks have not decided, both keep a weight, so that the vehi
 back. A track between two targets that took detections of each is retracted once the
 tracks of those targets explain its detections (smc.phantoms), and a confirmed track once
 all its looks, counted together, say no target by the confirmation's odds (refuted). A
-target is shown as one track.
+target is shown as one track: of two confirmed tracks statistically near (a wider gate
+than the merge's), the less sure is shown tentative until the looks covering both say two
+targets by the confirmation's odds (with the ATR's noise as large as the gap, a target
+split in two and two targets give the same detections: docs/results.md).
 """
 
 from __future__ import annotations
@@ -85,6 +88,7 @@ class TrackerConfig:
     max_tracks: int
     thresholds: WeightThresholds
     merge_gate: float = 9.21  # Mahalanobis^2 under P_i + P_j below which two tracks are one
+    doubt_gate: float = 18.42  # ... and below which two confirmed ones are shown as one
 
 
 @dataclass
@@ -309,14 +313,34 @@ class Tracker:
         llr = self._two_targets(a, b)
         return llr is not None and llr <= ONE_TARGET
 
-    def _two_targets(self, a: Track, b: Track) -> float | None:
+    def shown(self) -> dict[int, str]:
+        """ident -> the status shown to the operator: a confirmed track is shown confirmed
+        unless a surer confirmed one (by its looks' summed LLR) is statistically near it
+        (doubt_gate) and the looks that covered both have not said two targets by ln A;
+        until they do, it is shown tentative, for the two may be one target split."""
+        conf = sorted((t for t in self.tracks if t.status == CONFIRMED),
+                      key=lambda t: -sum(v for _, v in t.evidence.values()))
+        out = {t.ident: t.status for t in self.tracks}
+        shown: list[Track] = []
+        for t in conf:
+            if any(self._undecided(s, t) for s in shown):
+                out[t.ident] = TENTATIVE
+            else:
+                shown.append(t)
+        return out
+
+    def _undecided(self, a: Track, b: Track) -> bool:
+        llr = self._two_targets(a, b, self.cfg.doubt_gate)
+        return llr is not None and llr < self.cfg.ln_a
+
+    def _two_targets(self, a: Track, b: Track, gate: float | None = None) -> float | None:
         """The shared looks' log-likelihood ratio of two targets against one, for two
         tracks whose estimates are statistically one point (None for others): a target
         gives at most one detection a look, so two tracks both detected in one look are two
         targets unless a false alarm came with it. A look that detected both adds
         ln(p_d^2 / p_fa); one that did not, ln((1 - p_d^2) / (1 - p_fa)). The tracks'
         classes are not evidence here: class-aided association sorted the reports."""
-        if not association.same_target(a.x, a.P, b.x, b.P, self.cfg.merge_gate):
+        if not association.same_target(a.x, a.P, b.x, b.P, gate or self.cfg.merge_gate):
             return None
         shared = a.evidence.keys() & b.evidence.keys()
         both = sum(1 for k in shared if a.evidence[k][0] and b.evidence[k][0])

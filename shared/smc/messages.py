@@ -157,7 +157,9 @@ class TargetBelief(_Message, tag="target_belief/1"):
     cov: doc(tuple[F, F, F], "P, the position's covariance: [P_xx, P_xy, P_yy]", AREA, MISSION)
     p_detect: doc(Prob, "pi: the SPRT's probability that the track is a target", "1")
     p_adversarial: doc(Prob, "p: the probability that the target is adversarial", "1")
-    status: doc(Status, "the SPRT's decision so far", "-")
+    status: doc(Status, "the SPRT's decision so far; a confirmed track is shown tentative "
+                "while the looks have not said it is no other confirmed track's target "
+                "split in two (smc.belief.Tracker.shown)", "-")
     weight: doc(Prob, "w_i of eq. 30, normalised over the tracks", "1")
 
 

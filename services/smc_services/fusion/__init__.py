@@ -9,7 +9,9 @@
 
 Per look: its detections assigned to the tracks at once (GNN); per track: location by RLS
 (filterpy) and the footprints that saw it, detection by SPRT over every covering look,
-class by Bayes, the weight of eq. 30; two tracks of one target merged (smc.belief).
+class by Bayes, the weight of eq. 30; two tracks of one target merged (smc.belief). The
+status published is the one shown (Tracker.shown): a confirmed track beside a surer one,
+until the looks say they are two targets, is published tentative.
 
 Late looks: over Zenoh fusion subscribes with recovery, so the looks a vehicle made while
 its datalink was down come once it is back, replayed from its host (the sensor keeps
@@ -130,11 +132,12 @@ class Fusion(Service):
                           "%d copies not fused again", self.looks, self.late, self.duplicates)
 
     def publish(self) -> None:
+        shown = self.tracker.shown()
         tracks = [TargetBelief(
             track=t.ident, x=float(t.x[0]), y=float(t.x[1]),
             cov=(float(t.P[0, 0]), float(t.P[0, 1]), float(t.P[1, 1])),
             p_detect=float(t.p_detect), p_adversarial=float(t.p_adversarial),
-            status=t.status, weight=float(t.weight)) for t in self.tracker.tracks]
+            status=shown[t.ident], weight=float(t.weight)) for t in self.tracker.tracks]
         if self.ctx.state is not None:
             self.ctx.checkpoint({"seq": self.seq, "looks": self.looks,
                                  "tracker": self.tracker.state_dict(),
