@@ -330,17 +330,20 @@ class Tracker:
         return out
 
     def _undecided(self, a: Track, b: Track) -> bool:
+        """Whether a and b are near (doubt_gate) and their looks have not said two by ln A."""
         llr = self._two_targets(a, b, self.cfg.doubt_gate)
         return llr is not None and llr < self.cfg.ln_a
 
     def _two_targets(self, a: Track, b: Track, gate: float | None = None) -> float | None:
         """The shared looks' log-likelihood ratio of two targets against one, for two
-        tracks whose estimates are statistically one point (None for others): a target
-        gives at most one detection a look, so two tracks both detected in one look are two
-        targets unless a false alarm came with it. A look that detected both adds
+        tracks whose estimates are statistically one point (within `gate`, by default the
+        merge gate; None for others): a target gives at most one detection a look, so two
+        tracks both detected in one look are two targets unless a false alarm came with
+        it. A look that detected both adds
         ln(p_d^2 / p_fa); one that did not, ln((1 - p_d^2) / (1 - p_fa)). The tracks'
         classes are not evidence here: class-aided association sorted the reports."""
-        if not association.same_target(a.x, a.P, b.x, b.P, gate or self.cfg.merge_gate):
+        gate = self.cfg.merge_gate if gate is None else gate
+        if not association.same_target(a.x, a.P, b.x, b.P, gate):
             return None
         shared = a.evidence.keys() & b.evidence.keys()
         both = sum(1 for k in shared if a.evidence[k][0] and b.evidence[k][0])
